@@ -1,0 +1,2 @@
+"""Parametric holder and closure templates (build123d parts), installed as
+``splintcad.templates``."""
