@@ -52,6 +52,7 @@ from .holder import (
     cylinder_axes,
     frame_axes,
     frame_location,
+    is_valid,
     place,
 )
 from .screw_block import screw_block
@@ -76,6 +77,7 @@ __all__ = [
     "cylinder_axes",
     "frame_axes",
     "frame_location",
+    "is_valid",
     "place",
     "screw_block",
     "strap_slot",

@@ -18,6 +18,7 @@ from __future__ import annotations
 import build123d as bd
 
 from .holder import (
+    DEFAULT_TOP_WALL_MM,
     LATTICE_MARGIN_MM,
     TOOL_OVERSHOOT_MM,
     Holder,
@@ -38,7 +39,7 @@ def clip(
     depth_below_mm: float | None = None,
     length_mm: float = 10.0,
     width_mm: float = 14.0,
-    height_mm: float = 8.0,
+    height_mm: float | None = None,
     pin_diameter_mm: float = 3.0,
     pin_length_mm: float = 10.0,
     socket_fit_mm: float = 0.15,
@@ -62,7 +63,8 @@ def clip(
             (default 0.5 * bar_radius_mm), in [0, bar_radius_mm].
         length_mm: extent along the limb axis (X).
         width_mm: total extent across the split (Y), both halves together.
-        height_mm: z of the top face.
+        height_mm: z of the top face; default: 1.5 mm (or min_wall_mm if more)
+            above the socket (7.4 mm with the other defaults).
         pin_diameter_mm: pin diameter (3 mm: a 3 mm dowel or the printed pin).
         pin_length_mm: pin length; half goes into each socket.
         socket_fit_mm: socket diameter minus pin diameter (small: a press fit
@@ -84,7 +86,7 @@ def clip(
     """
     base = base_geometry(bar_radius_mm, node_radius_mm, depth_below_mm)
     require_positive(
-        length_mm=length_mm, width_mm=width_mm, height_mm=height_mm, pin_diameter_mm=pin_diameter_mm,
+        length_mm=length_mm, width_mm=width_mm, pin_diameter_mm=pin_diameter_mm,
         pin_length_mm=pin_length_mm, vent_diameter_mm=vent_diameter_mm, min_wall_mm=min_wall_mm,
     )
     require_non_negative(socket_fit_mm=socket_fit_mm, socket_extra_depth_mm=socket_extra_depth_mm,
@@ -108,6 +110,9 @@ def clip(
     require(pin_height_mm - socket_r >= base.lattice_top_z, "pin_height_mm",
             f"{pin_height_mm} mm puts the socket down to z={pin_height_mm - socket_r:.2f} mm, "
             f"into the lattice (bars and nodes reach z={base.lattice_top_z} mm)")
+    if height_mm is None:
+        height_mm = pin_height_mm + socket_r + max(min_wall_mm, DEFAULT_TOP_WALL_MM)
+    require_positive(height_mm=height_mm)
     top_wall = height_mm - pin_height_mm - socket_r
     require(top_wall >= min_wall_mm, "height_mm",
             f"{height_mm} mm leaves {top_wall:.2f} mm above the socket (min_wall_mm={min_wall_mm})")

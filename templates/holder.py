@@ -22,6 +22,8 @@ DEFAULT_NODE_RADIUS_FACTOR = 1.25
 #: Default extra height (mm) of holes and windows above the lattice top, so a
 #: node a little off its nominal place still cannot touch them.
 LATTICE_MARGIN_MM = 0.25
+#: Wall (mm) left above the highest hole feature when a template's height is automatic.
+DEFAULT_TOP_WALL_MM = 1.5
 #: Cutting tools stick out of the faces by this much (mm) so no face is coplanar.
 TOOL_OVERSHOOT_MM = 0.5
 
@@ -85,9 +87,9 @@ def make_holder(
 ) -> Holder:
     """Label the part, check it is one valid solid, and record its extents."""
     solids = part.solids()
-    if len(solids) != 1 or not part.is_valid:
+    if len(solids) != 1 or not is_valid(part):
         # A template bug, not a user error: the parameters passed validation.
-        raise RuntimeError(f"{name}: template produced {len(solids)} solid(s), valid={part.is_valid}")
+        raise RuntimeError(f"{name}: template produced {len(solids)} solid(s), valid={is_valid(part)}")
     part.label = name
     for i, loose in enumerate(loose_parts):
         loose.label = f"{name}.loose{i}"
@@ -108,6 +110,12 @@ def make_holder(
 
 
 # --------------------------------------------------------------------------- checks
+
+
+def is_valid(shape: bd.Shape) -> bool:
+    """``shape.is_valid`` (a property in build123d 0.10, a method in some other versions)."""
+    valid = shape.is_valid
+    return bool(valid() if callable(valid) else valid)
 
 
 def require_positive(**values: float) -> None:
@@ -303,7 +311,7 @@ def axis_deviation(a: AxisT, b: AxisT) -> tuple[float, float]:
 
 
 def _vec(v: Iterable[float]) -> Vec3:
-    t = tuple(float(c) for c in (v.to_tuple() if isinstance(v, bd.Vector) else v))
+    t = tuple(float(c) for c in v)  # a build123d Vector iterates too
     if len(t) != 3 or not all(math.isfinite(c) for c in t):
         raise ValueError(f"expected a finite 3D vector, got {v!r}")
     return t  # type: ignore[return-value]

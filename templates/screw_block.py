@@ -16,6 +16,7 @@ import math
 import build123d as bd
 
 from .holder import (
+    DEFAULT_TOP_WALL_MM,
     LATTICE_MARGIN_MM,
     TOOL_OVERSHOOT_MM as _EPS,
     Holder,
@@ -36,7 +37,7 @@ def screw_block(
     depth_below_mm: float | None = None,
     length_mm: float = 12.0,
     width_mm: float = 16.0,
-    height_mm: float = 10.0,
+    height_mm: float | None = None,
     screw_clearance_diameter_mm: float = 3.4,
     hole_height_mm: float | None = None,
     nut_trap: bool = True,
@@ -66,7 +67,9 @@ def screw_block(
         length_mm: extent along the limb axis (X).
         width_mm: total extent across the split (Y), both halves together. With
             the default 16 mm an M3 x 16 countersunk screw reaches through the nut.
-        height_mm: z of the top face above the bar-centreline surface.
+        height_mm: z of the top face above the bar-centreline surface; default:
+            1.5 mm (or min_wall_mm if more) above the highest hole feature
+            (10.25 mm with the other defaults).
         screw_clearance_diameter_mm: hole diameter (3.4 mm: M3 clearance as printed).
         hole_height_mm: z of the hole axis; default: just above the lattice top
             plus the largest feature radius.
@@ -91,7 +94,7 @@ def screw_block(
     """
     base = base_geometry(bar_radius_mm, node_radius_mm, depth_below_mm)
     require_positive(
-        length_mm=length_mm, width_mm=width_mm, height_mm=height_mm,
+        length_mm=length_mm, width_mm=width_mm,
         screw_clearance_diameter_mm=screw_clearance_diameter_mm, min_wall_mm=min_wall_mm,
     )
     require_non_negative(chamfer_mm=chamfer_mm)
@@ -137,6 +140,9 @@ def screw_block(
     require(hole_height_mm - reach_z >= base.lattice_top_z, "hole_height_mm",
             f"{hole_height_mm} mm puts the hole features down to z={hole_height_mm - reach_z:.2f} mm, "
             f"into the lattice (bars and nodes reach z={base.lattice_top_z} mm)")
+    if height_mm is None:
+        height_mm = hole_height_mm + reach_z + max(min_wall_mm, DEFAULT_TOP_WALL_MM)
+    require_positive(height_mm=height_mm)
     top_wall = height_mm - (hole_height_mm + reach_z)
     require(top_wall >= min_wall_mm, "height_mm",
             f"{height_mm} mm leaves {top_wall:.2f} mm above the hole features "
@@ -191,13 +197,13 @@ def _hole_cutter(
         diameter, angle, depth = countersink
         k = math.tan(math.radians(angle / 2))  # radius gained per mm along the axis
         # Start the cone a little inside the hole so its small end is buried in the
-        # cylinder (no coincident circle edge); end it outside the face.
-        inner, outer = half_w - depth - 0.2, half_w + _EPS
-        r_inner, r_outer = hole_r - 0.2 * k, diameter / 2 + _EPS * k
-        if cs_side > 0:
-            cone = y_cone(r_inner, r_outer, inner, outer, z=zh)
-        else:
-            cone = y_cone(r_outer, r_inner, -outer, -inner, z=zh)
+        # cylinder (no coincident circle edge). Past the face go on as a cylinder,
+        # not a wider cone, so the cutter stays above the lattice top.
+        inner = half_w - depth - 0.2
+        cone = y_cone(hole_r - 0.2 * k, diameter / 2, inner, half_w, z=zh)
+        cone = cone + y_cylinder(diameter / 2, half_w, half_w + _EPS, z=zh)
+        if cs_side < 0:
+            cone = bd.mirror(cone, about=bd.Plane.XZ)  # y -> -y
         cutter = cutter + cone
     if nut_af is not None:
         y_far = -cs_side * (half_w + _EPS)
