@@ -8,7 +8,7 @@ All lengths are millimetres, all angles degrees.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import build123d as bd
@@ -50,7 +50,9 @@ class Holder:
             along a split line); z_extent_mm[0] is the lowest point.
         cutter: the negative volumes (holes, pockets, window) as one part in the
             local frame, or None. Subtract it again after fusing with the
-            lattice, so that no bar or node can plug a hole.
+            lattice, so that no bar or node can plug a hole. It runs on 0.5 mm
+            past the outer faces (so the cut leaves no skin) and never below
+            the lattice top, so re-cutting does not notch the bars.
         loose_parts: separately printed parts in their assembled position
             (e.g. the clip's pin), local frame.
         hardware: bought parts needed per holder, as text.
@@ -156,7 +158,7 @@ def base_geometry(bar_radius_mm: float, node_radius_mm: float | None, depth_belo
     """Validate the parameters every template shares and derive :class:`Base`.
 
     ``depth_below_mm`` (default half a bar radius) is how far the underside goes
-    below the bar-centreline surface: > 0 so the template sinks into the bars,
+    below the bar-centreline surface: >= 0 so the template overlaps the bars,
     at most ``bar_radius_mm`` so it never goes below the bars towards the skin
     (the skin is at z = -(bar_radius + clearance)).
     """
@@ -190,11 +192,6 @@ def y_cone(r_at_y0: float, r_at_y1: float, y0: float, y1: float, x: float = 0.0,
     return bd.Pos(x, (y0 + y1) / 2, z) * bd.Rot(-90, 0, 0) * bd.Cone(r_at_y0, r_at_y1, y1 - y0)
 
 
-def edges_where(part: bd.Part, predicate) -> list[bd.Edge]:
-    """The part's edges whose centre (a Vector) satisfies predicate."""
-    return [e for e in part.edges() if predicate(e.center())]
-
-
 # --------------------------------------------------------------------------- placement
 
 
@@ -204,12 +201,12 @@ class PlacedHolder:
 
     template: Holder
     location: bd.Location
+    #: the local frame's axes in the world: x (limb axis), y (split normal), z (outward)
+    frame: tuple[Vec3, Vec3, Vec3]
     part: bd.Part
     hole_axes: tuple[AxisT, ...]
     cutter: bd.Part | None
-    loose_parts: tuple[bd.Part, ...] = field(default=())
-    #: the local frame's axes in the world: x (limb axis), y (split normal), z (outward)
-    frame: tuple[Vec3, Vec3, Vec3] = field(default=((1, 0, 0), (0, 1, 0), (0, 0, 1)))
+    loose_parts: tuple[bd.Part, ...] = ()
 
     @property
     def name(self) -> str:
@@ -258,7 +255,7 @@ def place(holder: Holder, origin: Iterable[float], x_axis: Iterable[float], z_ax
     """
     x, y, z = frame_axes(x_axis, z_axis)
     o = _vec(origin)
-    loc = bd.Location(bd.Plane(origin=o, x_dir=x, z_dir=z))
+    loc = frame_location(o, x, z)
 
     def point(p: Vec3) -> Vec3:
         return tuple(o[i] + p[0] * x[i] + p[1] * y[i] + p[2] * z[i] for i in range(3))  # type: ignore[return-value]
