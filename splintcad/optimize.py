@@ -45,11 +45,16 @@ points sampled on every triangle at most ``s`` apart, and a cached candidate
 set is re-queried only when a distance bound can no longer certify it (see
 :class:`_Primitives`). Everything in a step is vectorised over vertices/edges.
 
-Constants are dimensionless apart from lengths (mm); the defaults (see
-:data:`DEFAULTS`) converge without oscillating on every lattice we tried: with
-``k_v = 1`` (faithful) the velocity has no memory and each step is a damped
-gradient step ``dt^2 k_s / m = 0.09`` of the spring force, well inside the
-stability and no-overshoot bound of about ``1 / (2 * max degree)``.
+Constants are dimensionless apart from lengths (mm). Defaults (:data:`DEFAULTS`):
+``k_s = m = 1``, ``k_v = 1`` (the viscous force cancels the velocity each step, so
+the velocity carries no memory: no overshoot, no oscillation; ``k_v < 1`` adds
+inertia and, on the paper's draft, made D(t) bounce without saving steps),
+``dt = 0.3`` faithful (a step of ``dt^2 k_s / m = 0.09`` times the force, about
+``1 / (2 * max degree)``, the largest no-overshoot step for degree-6 to -9 nodes)
+and ``dt = 0.45`` default (``dt^2 = 0.2``, DistMesh's own ``deltat``; 0.6 already
+chatters), stop at 5 %, caps of 500 / 1000 steps per relaxation. ``max D`` is
+taken over the whole run, so in default mode the last relaxation stops once the
+moves after the splits/collapses have died down to 5 % of the first ones.
 """
 
 from __future__ import annotations
@@ -270,12 +275,33 @@ class _Primitives:
             order = np.argsort(pt, kind="stable")
             cache["pt"], cache["prim"] = pt[order], prim[order]
             cache["p0"][ids] = p[ids]
+            cache.pop("best", None)
         pt, prim = cache["pt"], cache["prim"]
-        q, d2, region, prm = self._pairs(p[pt], prim)
-        # Per point, the candidate with the least distance (first one on ties: deterministic).
-        order = np.lexsort((d2, pt))
-        first = order[np.searchsorted(pt[order], np.arange(n))]
-        return q[first], prim[first], region[first], prm[first]
+        # Fast path: the exact distance to each point's previous best primitive bounds the
+        # answer; a candidate needs the exact test only if a cheap lower bound of its
+        # distance (bounding sphere, and for a triangle its plane) is below that.
+        best = cache.get("best")
+        if best is None or len(best) != n:
+            best = prim[np.searchsorted(pt, np.arange(n))]
+        q, d2, region, prm = self._pairs(p, best)
+        pp = p[pt]
+        lower = np.linalg.norm(pp - self.centre[prim], axis=1) - self.radius[prim]
+        if self.kind == 3:
+            lower = np.maximum(lower, np.abs(_dot(pp - self.o[prim], self.normal[prim])))
+        need = np.flatnonzero((lower * np.abs(lower) < d2[pt]) & (prim != best[pt]))
+        if len(need):
+            qn, dn, rn, pn = self._pairs(pp[need], prim[need])
+            order = np.lexsort((dn, pt[need]))  # per point, least distance first (deterministic)
+            ptn = pt[need][order]
+            first = order[np.r_[True, ptn[1:] != ptn[:-1]]]
+            win = pt[need][first]
+            better = dn[first] < d2[win]
+            win, first = win[better], first[better]
+            q[win], d2[win], region[win], prm[win] = qn[first], dn[first], rn[first], pn[first]
+            best = best.copy()
+            best[win] = prim[need][first]
+        cache["best"] = best
+        return q, best, region, prm
 
 
 class _Constraint:
@@ -664,7 +690,6 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
 
     def relax(x, faces, max_steps, stop=True):
         """Mass-spring steps until D(t) / max D < stop_ratio (default mode: with flips)."""
-        start = len(history)
         v = np.zeros_like(x)
         x, normal, in_plane, tangent = con.project(x)
         edges = _edges(faces, len(x))
@@ -675,8 +700,8 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
                 faces = _flip_delaunay(x, faces, normal)
                 edges = _edges(faces, len(x))
                 x_flip = x.copy()
-            run = history[start:]
-            if stop and t + 1 >= k.min_steps and run[-1] < k.stop_ratio * max(run):
+            # The paper's rule: D(t) against the largest D of the whole run (all phases).
+            if stop and t + 1 >= k.min_steps and history[-1] < k.stop_ratio * max(history):
                 return x, faces, True
         return x, faces, False
 

@@ -1,0 +1,231 @@
+"""Tests of splintcad.optimize: the issue-3 targets, the stop rule, rims, determinism."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from splintcad.lattice import Lattice, Surface, read_lattice
+from splintcad.measure import measure
+from splintcad.optimize import DEFAULTS, OptimizeResult, _Primitives, optimize
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DRAFT = DATA / "wrist_draft_lattice.obj"
+needs_data = pytest.mark.skipif(not DRAFT.exists(), reason="../shared/data not present")
+
+
+def tube(radius: float = 40.0, length: float = 120.0, edge: float = 13.0, jitter: float = 0.3,
+         seed: int = 0) -> Lattice:
+    """A jittered open-tube lattice (mm) on an exact fine cylinder surface: a synthetic draft."""
+    sec = int(round(2 * np.pi * radius / edge))
+    rings = int(round(length / (edge * np.sqrt(3) / 2)))
+
+    def grid(sections: int, n_rings: int, offset: bool):
+        th = np.linspace(0, 2 * np.pi, sections, endpoint=False)
+        z = np.linspace(0, length, n_rings + 1)
+        shift = (np.arange(n_rings + 1) % 2)[:, None] * (np.pi / sections) if offset else 0.0
+        t = th[None] + np.zeros((n_rings + 1, 1)) + shift
+        v = np.stack([radius * np.cos(t), radius * np.sin(t), np.broadcast_to(z[:, None], t.shape)], -1)
+        i, j = np.meshgrid(np.arange(n_rings), np.arange(sections), indexing="ij")
+        a, b = i * sections + j, i * sections + (j + 1) % sections
+        c, d = a + sections, b + sections
+        odd = (i % 2 == 1) if offset else np.zeros_like(i, bool)
+        f1 = np.where(odd[..., None], np.stack([a, b, c], -1), np.stack([a, b, d], -1))
+        f2 = np.where(odd[..., None], np.stack([b, d, c], -1), np.stack([a, d, c], -1))
+        return v.reshape(-1, 3), np.concatenate([f1.reshape(-1, 3), f2.reshape(-1, 3)])
+
+    sv, sf = grid(4 * sec, 4 * rings, False)  # the support, 4x finer
+    lv, lf = grid(sec, rings, True)
+    rng = np.random.default_rng(seed)
+    interior = (lv[:, 2] > 1e-9) & (lv[:, 2] < length - 1e-9)
+    lv = lv.copy()
+    lv[interior] += rng.normal(scale=jitter * edge / np.sqrt(3), size=(interior.sum(), 3))
+    lv[:, :2] *= radius / np.linalg.norm(lv[:, :2], axis=1, keepdims=True)
+    lv[:, 2] = np.clip(lv[:, 2], 0, length)
+    surface = Surface(sv, sf)
+    closest, _, _ = trimesh.proximity.closest_point(surface.mesh, lv)
+    closest[~interior] = lv[~interior]  # rim nodes sit on the rim rings already
+    return Lattice(closest, lf, 2.0, surface)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def rim_distance(support: Surface, points: np.ndarray) -> np.ndarray:
+    """Distance (mm) from each point to the support's boundary polylines."""
+    loops = Lattice(support.vertices, support.faces).boundary_loops
+    segs = np.concatenate([np.stack([lp, np.roll(lp, -1)], 1) for lp in loops])
+    prims = _Primitives(support.vertices, segs)
+    q = prims.closest(points)[0]
+    return np.linalg.norm(q - points, axis=1)
+
+
+def check_valid(draft: Lattice, res: OptimizeResult) -> None:
+    """On the draft surface, rims on the rim, manifold, no flipped triangle, same radius/surface."""
+    out, support = res.lattice, draft.support
+    assert out.bar_radius_mm == draft.bar_radius_mm and out.surface is draft.surface
+    assert support.distance(out.vertices).max() <= 0.01
+    # Rim vertices on the draft rim, and only those.
+    d_rim = rim_distance(support, out.vertices)
+    assert d_rim[out.boundary_vertices].max() <= 0.01
+    interior = np.setdiff1d(np.arange(len(out.vertices)), out.boundary_vertices)
+    assert d_rim[interior].min() > 0.01
+    assert len(out.boundary_loops) == len(draft.boundary_loops)
+    # Manifold: every edge in 1 or 2 faces, consistent winding, same topology (Euler number).
+    mesh = out.mesh
+    assert len(np.unique(np.sort(out.faces, axis=1), axis=0)) == len(out.faces)
+    edge_use = np.unique(np.sort(mesh.edges, axis=1), axis=0, return_counts=True)[1]
+    assert edge_use.max() <= 2
+    assert mesh.is_winding_consistent
+    assert mesh.euler_number == draft.mesh.euler_number
+    assert len(np.unique(out.faces)) == len(out.vertices)  # no orphan vertex
+    # No flipped triangle: normals agree with the draft surface's at the triangle centres.
+    _, _, tri = trimesh.proximity.closest_point(support.mesh, mesh.triangles_center)
+    assert (np.einsum("ij,ij->i", mesh.face_normals, support.mesh.face_normals[tri]) > 0).all()
+
+
+@pytest.fixture(scope="module")
+def draft() -> Lattice:
+    return read_lattice(DRAFT, bar_radius_mm=2.0)
+
+
+@pytest.fixture(scope="module")
+def faithful(draft) -> OptimizeResult:
+    return optimize(draft, mode="faithful")
+
+
+@pytest.fixture(scope="module")
+def default(draft) -> OptimizeResult:
+    return optimize(draft, mode="default")
+
+
+@pytest.fixture(scope="module")
+def synthetic() -> Lattice:
+    return tube()
+
+
+# --------------------------------------------------------------------------- the paper's draft
+
+
+@needs_data
+def test_draft_is_the_papers(draft):
+    m = measure(draft)
+    assert (m.vertices, m.faces, m.edges, m.boundary_loops, m.closed_holes) == (259, 457, 717, 3, 56)
+
+
+@needs_data
+def test_faithful_beats_paper_output(draft, faithful):
+    m = measure(faithful.lattice)
+    assert faithful.converged and faithful.mode == "faithful"
+    np.testing.assert_array_equal(faithful.lattice.faces, draft.faces)  # connectivity unchanged
+    assert m.closed_holes <= 30
+    assert m.edge_length_cv <= 0.33
+    assert m.open_area_fraction >= 0.24
+    check_valid(draft, faithful)
+
+
+@needs_data
+@pytest.mark.xfail(strict=True, reason=(
+    "the draft's worst triangle (faces[400]) has its three corners consecutive on the thumb-hole rim "
+    "(vertex 54 has degree 2); with rims kept on the rim and connectivity unchanged it cannot "
+    "open (q <= ~0.05); the paper's 0.18 needs rim vertices to leave the rim"))
+def test_faithful_q_min_paper_target(faithful):
+    assert measure(faithful.lattice).q_min >= 0.18
+
+
+@needs_data
+def test_faithful_q_min_off_the_rim_ear(draft, faithful):
+    from splintcad.measure import triangle_quality
+
+    q = triangle_quality(faithful.lattice.vertices, faithful.lattice.faces)
+    ear = np.all(np.isin(draft.faces, draft.boundary_vertices), axis=1)
+    assert q[~ear].min() >= 0.18
+
+
+@needs_data
+def test_default_targets(draft, default):
+    m = measure(default.lattice)
+    assert default.converged
+    assert m.closed_holes == 0
+    assert m.q_min >= 0.5
+    assert m.edge_length_cv <= 0.15
+    assert m.open_area_fraction >= 0.24
+    check_valid(draft, default)
+
+
+# --------------------------------------------------------------------------- synthetic lattice
+
+
+@pytest.fixture(scope="module")
+def synthetic_default(synthetic) -> OptimizeResult:
+    return optimize(synthetic, "default")
+
+
+def test_synthetic_default_targets(synthetic, synthetic_default):
+    before, after = measure(synthetic), measure(synthetic_default.lattice)
+    assert before.q_min < 0.5  # the jitter made it a real test
+    assert after.closed_holes == 0 and after.q_min >= 0.5 and after.edge_length_cv <= 0.12
+    assert after.surface_distance_max_mm <= 0.01
+    check_valid(synthetic, synthetic_default)
+
+
+def test_synthetic_faithful_valid(synthetic):
+    res = optimize(synthetic, "faithful")
+    assert res.converged
+    np.testing.assert_array_equal(res.lattice.faces, synthetic.faces)
+    assert measure(res.lattice).q_min > measure(synthetic).q_min
+    check_valid(synthetic, res)
+
+
+# --------------------------------------------------------------------------- rules and API
+
+
+def test_stop_rule_and_cap(synthetic):
+    res = optimize(synthetic, "faithful")
+    h = res.history
+    assert res.stop_reason == "ratio" and len(h) == res.steps
+    assert h[-1] < 0.05 * h.max() and (h[:-1] >= 0.05 * h.max()).all()
+    capped = optimize(synthetic, "faithful", max_steps=3)
+    assert capped.steps == 3 and not capped.converged and capped.stop_reason == "cap"
+
+
+def test_rim_slides_along_rim(synthetic):
+    res = optimize(synthetic, "faithful")
+    rim = synthetic.boundary_vertices
+    z0, z1 = synthetic.vertices[rim, 2], res.lattice.vertices[rim, 2]
+    np.testing.assert_allclose(z1, z0, atol=1e-9)  # the tube's rims are the z = 0 and z = L rings
+    r = np.linalg.norm(res.lattice.vertices[rim, :2], axis=1)
+    assert np.abs(r - 40.0).max() < 0.1  # on the faceted rim polyline of the fine support
+    assert rim_distance(synthetic.support, res.lattice.vertices[rim]).max() < 1e-9
+
+
+def test_deterministic(synthetic):
+    for mode in ("faithful", "default"):
+        a, b = optimize(synthetic, mode), optimize(synthetic, mode)
+        np.testing.assert_array_equal(a.lattice.vertices, b.lattice.vertices)
+        np.testing.assert_array_equal(a.lattice.faces, b.lattice.faces)
+        np.testing.assert_array_equal(a.history, b.history)
+
+
+def test_closest_point_is_exact(synthetic):
+    support = synthetic.support
+    prims = _Primitives(support.vertices, support.faces)
+    rng = np.random.default_rng(3)
+    cache: dict = {}
+    p = synthetic.vertices.copy()
+    for scale in (0.0, 0.3, 1.0, 5.0, 30.0):  # cached and re-queried candidate sets
+        p = p + rng.normal(scale=scale, size=p.shape)
+        q, face, _, _ = prims.closest(p, cache)
+        _, dist, _ = trimesh.proximity.closest_point(support.mesh, p)
+        np.testing.assert_allclose(np.linalg.norm(q - p, axis=1), dist, atol=1e-6)
+
+
+def test_api_errors(synthetic):
+    with pytest.raises(ValueError):
+        optimize(synthetic, mode="fast")
+    with pytest.raises(TypeError):
+        optimize(synthetic, k_spring=2.0)
+    assert DEFAULTS["faithful"].c == 0.5 and DEFAULTS["faithful"].stop_ratio == 0.05
