@@ -1,0 +1,631 @@
+"""The B-rep builder: a lattice becomes one CAD solid (bars fused with node spheres).
+
+Every edge becomes a cylinder (a *bar*) between its two nodes, every node a
+sphere; the union of all of them is the splint. Two routes:
+
+* :func:`build_solid` - an OCCT B-rep (build123d ``Part``) for STEP export and
+  exact volume. OCCT's boolean cost grows faster than linearly with the number
+  of shapes in one fuse, and one fuse of a whole lattice is slow and comes out
+  broken, so the primitives are sorted by spatial bisection into small leaves
+  (``leaf_size`` primitives), each leaf is fused in a worker process, and the
+  results are fused pairwise up the bisection tree, each level's merges again
+  spread over the worker processes. Shapes cross process boundaries as BRep
+  text. The pairing order is fixed, so the same lattice gives the same solid.
+* :func:`mesh_union` - a manifold3d triangle-mesh union of the same bars. It is
+  the **preview fast path** (seconds, mesh only, no CAD solid) and the
+  independent check every OCCT fuse result is compared against.
+
+Node radius. With spheres exactly as wide as the bars (the paper's choice) each
+cylinder is tangent to its end spheres along a circle: the worst case for OCCT
+booleans (issue 4: broken solids, fused groups that fail or lose 11 % of their
+volume). A node sphere 1.25 x the bar radius (``DEFAULT_NODE_RADIUS_FACTOR``,
+also ``DesignParams.node_radius_factor``) cuts every bar transversally 0.75 r
+from the node centre, keeps the bar's end disk inside the sphere, and sits in
+the middle of the 1.1-1.5 x range that fused valid; 1.15 x fused "valid" but
+3 % short of the mesh union in the issue's measurement, too close to tangency.
+Larger spheres add material and close small holes, so we stay at 1.25 x.
+Ratios below 1.05 are refused (:class:`ValueError`).
+
+Lattice clean-up (:func:`prepare_bars`): nodes closer than ``merge_tol_mm`` and
+the two ends of every edge shorter than ``min_edge_mm`` (default: one bar
+diameter) are merged into their mean position; bars that become loops or
+duplicates are dropped. All of it is reported in :class:`BarSet`.
+
+All lengths are mm, volumes mm^3.
+"""
+
+from __future__ import annotations
+
+import io
+import multiprocessing
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from OCP.BRep import BRep_Builder
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
+from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepGProp import BRepGProp
+from OCP.BRepPrimAPI import BRepPrimAPI_MakeCylinder, BRepPrimAPI_MakeSphere
+from OCP.BRepTools import BRepTools
+from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
+from OCP.GProp import GProp_GProps
+from OCP.TopAbs import TopAbs_SOLID
+from OCP.TopExp import TopExp_Explorer
+from OCP.TopoDS import TopoDS_Shape
+from OCP.TopTools import TopTools_ListOfShape
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .errors import StageError
+from .lattice import Lattice
+
+DEFAULT_NODE_RADIUS_FACTOR = 1.25
+"""Node sphere radius / bar radius when none is given (see the module docstring)."""
+
+MIN_NODE_RADIUS_FACTOR = 1.05
+"""Below this the sphere is nearly tangent to its bars; refused."""
+
+VOLUME_TOLERANCE = 0.01
+"""Largest accepted relative volume difference between a fuse and the mesh union."""
+
+MESH_SEGMENTS = 24
+"""Circle segments of the mesh union's cylinders and spheres (radii are
+volume-corrected, so 24 agree with 32 to 0.01 % on the wrist lattice; 64 costs 3-4 x the time of 32)."""
+
+
+# --------------------------------------------------------------------------
+# the bars: a cleaned, per-primitive description of the lattice
+# --------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class BarSet:
+    """The primitives of a lattice after clean-up. Lengths in mm.
+
+    Attributes:
+        nodes: (n, 3) node centres (merged nodes at their mean position).
+        edges: (k, 2) node indices of every bar, each sorted, unique.
+        bar_radius: (k,) radius of every bar.
+        node_radius: (n,) radius of every node sphere.
+        node_source: (n,) tuple per node of the lattice vertex indices merged into it.
+        merged_groups: the lattice vertex-index groups (>= 2 vertices) that were merged.
+        short_edges: (s, 2) lattice edges shorter than ``min_edge_mm`` that were collapsed.
+        dropped_edges: number of lattice edges that vanished (collapsed or duplicates).
+        dropped_nodes: lattice vertices on no edge (no sphere is made for them).
+    """
+
+    nodes: np.ndarray
+    edges: np.ndarray
+    bar_radius: np.ndarray
+    node_radius: np.ndarray
+    node_source: tuple[tuple[int, ...], ...] = field(repr=False)
+    merged_groups: tuple[tuple[int, ...], ...] = ()
+    short_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    dropped_edges: int = 0
+    dropped_nodes: tuple[int, ...] = ()
+
+    @property
+    def n_primitives(self) -> int:
+        return len(self.edges) + len(self.nodes)
+
+    def components(self) -> int:
+        """Number of connected components of the bar graph (= expected solids)."""
+        n = len(self.nodes)
+        g = coo_matrix((np.ones(len(self.edges)), (self.edges[:, 0], self.edges[:, 1])), shape=(n, n))
+        return int(connected_components(g, directed=False)[0])
+
+    def summary(self) -> dict:
+        """What clean-up changed, JSON-ready."""
+        return {
+            "nodes": int(len(self.nodes)),
+            "bars": int(len(self.edges)),
+            "merged_node_groups": [list(g) for g in self.merged_groups],
+            "collapsed_short_edges": self.short_edges.tolist(),
+            "dropped_edges": int(self.dropped_edges),
+            "dropped_nodes": list(self.dropped_nodes),
+        }
+
+
+def _per_item(value: float | np.ndarray | None, default: float | np.ndarray, n: int, what: str) -> np.ndarray:
+    """Broadcast a scalar or per-item radius to an (n,) float array (mm)."""
+    arr = np.broadcast_to(np.asarray(default if value is None else value, dtype=np.float64), (n,)).copy()
+    if not np.all(arr > 0):
+        raise ValueError(f"{what} must be > 0")
+    return arr
+
+
+def prepare_bars(
+    lattice: Lattice,
+    bar_radius_mm: float | np.ndarray | None = None,
+    node_radius_mm: float | np.ndarray | None = None,
+    *,
+    min_edge_mm: float | None = None,
+    merge_tol_mm: float | None = None,
+) -> BarSet:
+    """Clean a lattice into bars and node spheres.
+
+    Args:
+        lattice: the lattice (edges in ``lattice.edges`` order).
+        bar_radius_mm: scalar or (k,) per ``lattice.edges``; default ``lattice.bar_radius_mm``.
+        node_radius_mm: scalar or (n,) per lattice vertex; default
+            ``DEFAULT_NODE_RADIUS_FACTOR`` x the largest incident bar radius.
+        min_edge_mm: edges shorter than this are collapsed; default one bar
+            diameter (2 x the smallest bar radius at the edge).
+        merge_tol_mm: nodes closer than this are merged; default 0.05 x the bar radius.
+
+    Merged nodes take the mean position, the largest node radius of the group;
+    duplicate bars keep the largest radius. Raises ``ValueError`` when a node
+    sphere is not at least ``MIN_NODE_RADIUS_FACTOR`` x its thickest bar.
+    """
+    v0, e0 = lattice.vertices, lattice.edges
+    n0, k0 = len(v0), len(e0)
+    rb0 = _per_item(bar_radius_mm, lattice.bar_radius_mm, k0, "bar_radius_mm")
+    # Largest bar radius at every vertex (0 for a vertex on no edge).
+    vmax0 = np.zeros(n0)
+    np.maximum.at(vmax0, e0.ravel(), np.repeat(rb0, 2))
+    rn0 = _per_item(node_radius_mm, DEFAULT_NODE_RADIUS_FACTOR * np.where(vmax0 > 0, vmax0, rb0.max()),
+                    n0, "node_radius_mm")
+    min_edge = 2.0 * rb0 if min_edge_mm is None else np.full(k0, float(min_edge_mm))
+    tol = 0.05 * float(rb0.min()) if merge_tol_mm is None else float(merge_tol_mm)
+
+    # Union-find by connected components of "must merge" pairs; repeated because a
+    # merged node sits at the group mean and may come closer to another node.
+    label = np.arange(n0)
+    pos = v0.copy()
+    short_mask = np.zeros(k0, bool)
+    for _ in range(10):
+        grp_pos = np.zeros((label.max() + 1, 3))
+        np.add.at(grp_pos, label, v0)
+        grp_pos /= np.bincount(label)[:, None]
+        pos = grp_pos[label]
+        lengths = np.linalg.norm(pos[e0[:, 1]] - pos[e0[:, 0]], axis=1)
+        new_short = (lengths < min_edge) & (label[e0[:, 0]] != label[e0[:, 1]])
+        close = cKDTree(grp_pos).query_pairs(tol, output_type="ndarray") if tol > 0 else np.zeros((0, 2), int)
+        if not new_short.any() and len(close) == 0:
+            break
+        short_mask |= new_short
+        ng = len(grp_pos)
+        pairs = np.vstack([label[e0[new_short]], close.reshape(-1, 2)])
+        g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(ng, ng))
+        _, sub = connected_components(g, directed=False)
+        label = sub[label]
+    else:
+        raise StageError("lattice clean-up did not converge (merging short edges keeps creating new ones)")
+
+    # Compact: keep only groups that are the end of a surviving edge.
+    e = np.sort(label[e0], axis=1)
+    keep = e[:, 0] != e[:, 1]
+    used = np.unique(e[keep])
+    remap = np.full(label.max() + 1, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    e = remap[e[keep]]
+    rb = rb0[keep]
+    # Duplicate bars (two triangles collapsed onto one edge): keep the thickest.
+    e_u, inv = np.unique(e, axis=0, return_inverse=True)
+    rb_u = np.zeros(len(e_u))
+    np.maximum.at(rb_u, inv.ravel(), rb)
+    node_of_vertex = remap[label]
+    nodes = np.zeros((len(used), 3))
+    cnt = np.zeros(len(used))
+    has = node_of_vertex >= 0
+    np.add.at(nodes, node_of_vertex[has], v0[has])
+    np.add.at(cnt, node_of_vertex[has], 1)
+    nodes /= cnt[:, None]
+    rn = np.zeros(len(used))
+    np.maximum.at(rn, node_of_vertex[has], rn0[has])
+    # The sphere must clearly exceed every bar at it, else bar and sphere are
+    # (nearly) tangent and OCCT's fuse breaks.
+    bar_at_node = np.zeros(len(used))
+    np.maximum.at(bar_at_node, e_u.ravel(), np.repeat(rb_u, 2))
+    bad = rn < MIN_NODE_RADIUS_FACTOR * bar_at_node
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"node radius {rn[i]:.3f} mm is below {MIN_NODE_RADIUS_FACTOR} x its bar radius "
+                         f"{bar_at_node[i]:.3f} mm: sphere and bar would be nearly tangent, which OCCT "
+                         f"cannot fuse reliably; use >= {DEFAULT_NODE_RADIUS_FACTOR} x")
+
+    order = np.argsort(node_of_vertex, kind="stable")
+    src = np.split(order[has[order]], np.cumsum(cnt.astype(int))[:-1])
+    node_source = tuple(tuple(int(i) for i in s) for s in src)
+    return BarSet(
+        nodes=nodes,
+        edges=e_u,
+        bar_radius=rb_u,
+        node_radius=rn,
+        node_source=node_source,
+        merged_groups=tuple(s for s in node_source if len(s) > 1),
+        short_edges=e0[short_mask],
+        dropped_edges=int(k0 - len(e_u)),
+        dropped_nodes=tuple(int(i) for i in np.nonzero(~has)[0]),
+    )
+
+
+# --------------------------------------------------------------------------
+# mesh union (manifold3d): preview fast path and independent check
+# --------------------------------------------------------------------------
+def _rotations_z_to(d: np.ndarray) -> np.ndarray:
+    """(k, 3, 3) rotations taking +z onto the unit vectors ``d`` (Rodrigues, vectorised)."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, d)
+    s = np.linalg.norm(axis, axis=1)
+    c = d[:, 2]
+    k = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-300)[:, None], np.array([1.0, 0.0, 0.0]))
+    kx = np.zeros((len(d), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx -= kx.transpose(0, 2, 1)
+    # For d = -z (s = 0, c = -1) this gives a half turn about x, as wanted.
+    return np.eye(3) + s[:, None, None] * kx + (1 - c)[:, None, None] * (kx @ kx)
+
+
+def _manifolds(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray, segments: int) -> list:
+    """manifold3d primitives for the chosen bars and nodes, sized to the exact volumes.
+
+    A polygon inscribed in a circle has less area than the circle; the bars'
+    radii are scaled so the prism's cross-section equals pi r^2, and the spheres
+    so their mesh volume equals 4/3 pi R^3. Then the mesh union's volume is an
+    unbiased estimate of the B-rep volume, not 0.2-0.5 % short of it.
+    """
+    import manifold3d as m3
+
+    a = bars.nodes[bars.edges[idx_edges, 0]]
+    b = bars.nodes[bars.edges[idx_edges, 1]]
+    length = np.linalg.norm(b - a, axis=1)
+    rot = _rotations_z_to((b - a) / length[:, None])
+    area_fix = np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
+    unit_sphere = m3.Manifold.sphere(1.0, segments)
+    sphere_fix = (4.0 / 3.0 * np.pi / unit_sphere.volume()) ** (1.0 / 3.0)
+    out = []
+    for i, (k, l) in enumerate(zip(idx_edges, length)):
+        cyl = m3.Manifold.cylinder(float(l), float(bars.bar_radius[k] * area_fix), -1.0, segments)
+        out.append(cyl.transform(np.hstack([rot[i], a[i][:, None]])))
+    for j in idx_nodes:
+        out.append(unit_sphere.scale([float(bars.node_radius[j] * sphere_fix)] * 3).translate(bars.nodes[j].tolist()))
+    return out
+
+
+def _mesh_union_manifold(bars: BarSet, idx_edges: np.ndarray | None = None, idx_nodes: np.ndarray | None = None,
+                         segments: int = MESH_SEGMENTS):
+    import manifold3d as m3
+
+    ie = np.arange(len(bars.edges)) if idx_edges is None else np.asarray(idx_edges)
+    inn = np.arange(len(bars.nodes)) if idx_nodes is None else np.asarray(idx_nodes)
+    return m3.Manifold.batch_boolean(_manifolds(bars, ie, inn, segments), m3.OpType.Add)
+
+
+def mesh_union(
+    lattice: Lattice | BarSet,
+    bar_radius_mm: float | np.ndarray | None = None,
+    node_radius_mm: float | np.ndarray | None = None,
+    *,
+    segments: int = MESH_SEGMENTS,
+    **clean_kw,
+):
+    """The union of the bars and node spheres as a closed triangle mesh (trimesh).
+
+    The preview fast path: a manifold3d ``batch_boolean``, seconds for a
+    paper-sized lattice, but a mesh only (no STEP). Also the independent check
+    of :func:`build_solid`. A :class:`Lattice` is cleaned with
+    :func:`prepare_bars` (same arguments) first; a :class:`BarSet` is used as is.
+    ``segments`` is the number of segments per circle; radii are scaled so the
+    volume is unbiased (see :func:`_manifolds`).
+    """
+    import trimesh
+
+    bars = lattice if isinstance(lattice, BarSet) else prepare_bars(lattice, bar_radius_mm, node_radius_mm, **clean_kw)
+    mesh = _mesh_union_manifold(bars, segments=segments).to_mesh()
+    return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts), process=False)
+
+
+# --------------------------------------------------------------------------
+# OCCT helpers (run in worker processes too: keep them module-level)
+# --------------------------------------------------------------------------
+def _to_brep(shape: TopoDS_Shape) -> bytes:
+    """BRep text of a shape. (OCCT's binary format failed to read back through
+    Python streams for larger shapes in our tests, so text it is.)"""
+    buf = io.BytesIO()
+    BRepTools.Write_s(shape, buf)
+    return buf.getvalue()
+
+
+def _from_brep(data: bytes) -> TopoDS_Shape:
+    shape = TopoDS_Shape()
+    BRepTools.Read_s(shape, io.BytesIO(data), BRep_Builder())
+    return shape
+
+
+def _count(shape: TopoDS_Shape, kind) -> int:
+    ex, n = TopExp_Explorer(shape, kind), 0
+    while ex.More():
+        n += 1
+        ex.Next()
+    return n
+
+
+def _volume(shape: TopoDS_Shape) -> float:
+    props = GProp_GProps()
+    BRepGProp.VolumeProperties_s(shape, props)
+    return props.Mass()
+
+
+def _make_primitives(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray) -> list[TopoDS_Shape]:
+    """OCCT cylinders (node centre to node centre) and spheres; one call each."""
+    a = bars.nodes[bars.edges[idx_edges, 0]]
+    d = bars.nodes[bars.edges[idx_edges, 1]] - a
+    length = np.linalg.norm(d, axis=1)
+    d /= length[:, None]
+    out = [BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(*p), gp_Dir(*u)), float(bars.bar_radius[k]), float(l)).Shape()
+           for p, u, l, k in zip(a.tolist(), d.tolist(), length, idx_edges)]
+    out += [BRepPrimAPI_MakeSphere(gp_Pnt(*bars.nodes[j].tolist()), float(bars.node_radius[j])).Shape()
+            for j in idx_nodes]
+    return out
+
+
+def _fuse(shapes: Sequence[TopoDS_Shape], fuzzy: float = 0.0, parallel: bool = False) -> TopoDS_Shape:
+    """One batched ``BRepAlgoAPI_Fuse`` of all shapes; raises on an OCCT error."""
+    if len(shapes) == 1:
+        return shapes[0]
+    args, tools = TopTools_ListOfShape(), TopTools_ListOfShape()
+    args.Append(shapes[0])
+    for s in shapes[1:]:
+        tools.Append(s)
+    op = BRepAlgoAPI_Fuse()
+    op.SetArguments(args)
+    op.SetTools(tools)
+    op.SetRunParallel(parallel)
+    if fuzzy > 0:
+        op.SetFuzzyValue(fuzzy)
+    op.Build()
+    if not op.IsDone():  # false whenever the algorithm reported an error
+        raise StageError("BRepAlgoAPI_Fuse failed")
+    return op.Shape()
+
+
+@dataclass(frozen=True)
+class _Job:
+    """A fuse task for a worker: either a leaf (primitive indices) or a merge (two BRep strings)."""
+
+    idx_edges: np.ndarray
+    idx_nodes: np.ndarray
+    parts: tuple[bytes, ...] = ()
+    part_volumes: tuple[float, ...] = ()
+    fuzzy: float = 0.0
+    parallel: bool = False
+
+
+_BARS: BarSet | None = None  # the bars, installed once per worker process
+
+
+def _init_worker(bars: BarSet) -> None:
+    global _BARS
+    _BARS = bars
+
+
+def _check_against_mesh(shape: TopoDS_Shape, bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray,
+                        tol: float, segments: int = MESH_SEGMENTS) -> tuple[float, float, int]:
+    """Solid count and volume of a fuse result against the mesh union of the same primitives.
+
+    Returns (B-rep volume, mesh volume, solids); raises :class:`StageError` on a mismatch.
+    """
+    mesh = _mesh_union_manifold(bars, idx_edges, idx_nodes, segments)
+    want_solids = len(mesh.decompose())
+    mv = mesh.volume()
+    vol = _volume(shape)
+    solids = _count(shape, TopAbs_SOLID)
+    if solids != want_solids:
+        raise StageError(f"fuse gave {solids} solids, the mesh union {want_solids}")
+    if abs(vol - mv) > tol * mv:
+        raise StageError(f"fuse volume {vol:.1f} mm3 differs from the mesh union's {mv:.1f} mm3 "
+                         f"by {100 * (vol / mv - 1):+.2f} %")
+    return vol, mv, solids
+
+
+def _run_job(job: _Job) -> tuple[bytes, float, float]:
+    """Worker: fuse one leaf or merge and check it; return (BRep text, volume mm^3, seconds).
+
+    A leaf is checked against the mesh union of its own primitives (solid count
+    and volume; a few ms). A merge of parts A and B is checked by its volume:
+    max(V_A, V_B) <= V <= V_A + V_B (within the tolerance), and it must not have
+    more solids than its parts; the whole-lattice mesh comparison is done once
+    on the final solid (a mesh union per merge would cost more than the fuse).
+    """
+    t0 = time.perf_counter()
+    bars = _BARS
+    assert bars is not None
+    if job.parts:
+        shapes = [_from_brep(p) for p in job.parts]
+        shape = _fuse(shapes, job.fuzzy, job.parallel)
+        vol = _volume(shape)
+        lo, hi = max(job.part_volumes), sum(job.part_volumes)
+        if not lo * (1 - VOLUME_TOLERANCE) <= vol <= hi * (1 + VOLUME_TOLERANCE):
+            raise StageError(f"merge volume {vol:.1f} mm3 outside [{lo:.1f}, {hi:.1f}] of its parts")
+        if _count(shape, TopAbs_SOLID) > sum(_count(p, TopAbs_SOLID) for p in shapes):
+            raise StageError("merge produced more solids than its parts")
+    else:
+        shape = _fuse(_make_primitives(bars, job.idx_edges, job.idx_nodes), job.fuzzy, job.parallel)
+        vol, _, _ = _check_against_mesh(shape, bars, job.idx_edges, job.idx_nodes, VOLUME_TOLERANCE)
+    return _to_brep(shape), vol, time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------
+# the builder
+# --------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class SolidResult:
+    """The fused splint and the facts about it.
+
+    Attributes:
+        part: build123d ``Part`` labelled ``"splint"``: one closed solid per
+            connected component of the lattice.
+        volume_mm3: B-rep volume.
+        mesh_volume_mm3: volume of the independent manifold3d union it was checked against.
+        solids: number of solids (= connected components).
+        valid: BRepCheck_Analyzer verdict (always True: an invalid result raises).
+        bars: the cleaned primitives (what was merged or dropped is in there).
+        seconds: wall time of the build, checks included.
+        method: how it was built, e.g. ``"bisection-tree leaf=8 workers=2"``.
+        attempts: the failed attempts before the one that worked, with their errors.
+    """
+
+    part: object
+    volume_mm3: float
+    mesh_volume_mm3: float
+    solids: int
+    valid: bool
+    bars: BarSet
+    seconds: float
+    method: str
+    attempts: tuple[str, ...] = ()
+
+    @property
+    def volume_error(self) -> float:
+        """Relative difference B-rep vs mesh-union volume."""
+        return self.volume_mm3 / self.mesh_volume_mm3 - 1.0
+
+    def summary(self) -> dict:
+        """JSON-ready facts for report.json."""
+        return {
+            "volume_mm3": round(self.volume_mm3, 3),
+            "mesh_union_volume_mm3": round(self.mesh_volume_mm3, 3),
+            "volume_difference_percent": round(100 * self.volume_error, 3),
+            "solids": self.solids,
+            "valid": self.valid,
+            "seconds": round(self.seconds, 2),
+            "method": self.method,
+            "failed_attempts": list(self.attempts),
+            "cleanup": self.bars.summary(),
+        }
+
+
+def _bisection_order(centres: np.ndarray, leaf_size: int) -> list[np.ndarray]:
+    """Split item indices by recursive median bisection along the widest axis.
+
+    Returns the leaves left to right, so neighbouring leaves are spatial
+    neighbours and the pairwise merge tree fuses shapes that touch.
+    """
+    leaves: list[np.ndarray] = []
+
+    def split(idx: np.ndarray) -> None:
+        if len(idx) <= leaf_size:
+            leaves.append(idx)
+            return
+        p = centres[idx]
+        axis = int(np.argmax(np.ptp(p, axis=0)))
+        idx = idx[np.argsort(p[:, axis], kind="stable")]
+        half = len(idx) // 2
+        split(idx[:half])
+        split(idx[half:])
+
+    split(np.arange(len(centres)))
+    return leaves
+
+
+def _fuse_tree(bars: BarSet, leaf_size: int, workers: int, fuzzy: float) -> tuple[TopoDS_Shape, dict]:
+    """Fuse leaves of the bisection, then merge pairwise level by level."""
+    ne = len(bars.edges)
+    centres = np.vstack([bars.nodes[bars.edges].mean(axis=1), bars.nodes])
+    leaves = _bisection_order(centres, leaf_size)
+    # Per leaf: (edge indices, node indices); merges concatenate them.
+    groups = [(np.sort(g[g < ne]), np.sort(g[g >= ne] - ne)) for g in leaves]
+    jobs = [_Job(ie, inn, fuzzy=fuzzy) for ie, inn in groups]
+    timing = {"leaves": len(jobs), "levels": []}
+
+    def run(pool, batch: list[_Job]) -> list[tuple[bytes, float, float]]:
+        t = time.perf_counter()
+        if pool is None or len(batch) == 1:
+            out = [_run_job(j) for j in batch]
+        else:
+            out = list(pool.map(_run_job, batch))  # map keeps the order: deterministic
+        timing["levels"].append((len(batch), round(time.perf_counter() - t, 2),
+                                 round(sum(o[2] for o in out), 2)))
+        return out
+
+    pool = None
+    if workers > 1 and len(jobs) > 1:
+        # fork: workers inherit the bars and the imports (spawn would re-import
+        # OCP per worker, ~1-2 s, and re-run an unguarded __main__). The pool is
+        # made before this call runs any threaded OCCT code.
+        methods = multiprocessing.get_all_start_methods()
+        ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(bars,))
+    else:
+        _init_worker(bars)
+    try:
+        if pool is not None:
+            # The parent runs the last merges itself; it needs the bars too.
+            _init_worker(bars)
+        breps = run(pool, jobs)
+        while len(breps) > 1:
+            merged_jobs, nxt_groups = [], []
+            for i in range(0, len(breps) - 1, 2):
+                ie = np.concatenate([groups[i][0], groups[i + 1][0]])
+                inn = np.concatenate([groups[i][1], groups[i + 1][1]])
+                merged_jobs.append(_Job(ie, inn, (breps[i][0], breps[i + 1][0]),
+                                        (breps[i][1], breps[i + 1][1]), fuzzy, parallel=len(breps) <= 3))
+                nxt_groups.append((ie, inn))
+            tail = [breps[-1]] if len(breps) % 2 else []
+            if tail:
+                nxt_groups.append(groups[-1])
+            breps = run(pool, merged_jobs) + tail
+            groups = nxt_groups
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return _from_brep(breps[0][0]), timing
+
+
+def build_solid(
+    lattice: Lattice | BarSet,
+    bar_radius_mm: float | np.ndarray | None = None,
+    node_radius_mm: float | np.ndarray | None = None,
+    *,
+    leaf_size: int = 8,
+    workers: int | None = None,
+    min_edge_mm: float | None = None,
+    merge_tol_mm: float | None = None,
+) -> SolidResult:
+    """Fuse a cylinder per edge and a sphere per node into a checked CAD solid.
+
+    Args:
+        lattice: a :class:`Lattice` (cleaned by :func:`prepare_bars`) or a ready :class:`BarSet`.
+        bar_radius_mm: scalar or per edge (``lattice.edges`` order); default the lattice's.
+        node_radius_mm: scalar or per vertex; default 1.25 x the thickest bar at the node.
+        leaf_size: primitives per leaf of the bisection tree.
+        workers: worker processes; default ``min(2, os.cpu_count())``.
+        min_edge_mm, merge_tol_mm: clean-up thresholds, see :func:`prepare_bars`.
+
+    Every fuse (leaf and merge) is checked against a manifold3d union of the same
+    primitives (solid count, volume within 1 %); the final solid also by
+    ``BRepCheck_Analyzer``. A failed attempt is retried with other leaf sizes and
+    a fuzzy value; if all fail a :class:`StageError` lists what went wrong.
+    """
+    from build123d import Part
+
+    t0 = time.perf_counter()
+    bars = lattice if isinstance(lattice, BarSet) else prepare_bars(
+        lattice, bar_radius_mm, node_radius_mm, min_edge_mm=min_edge_mm, merge_tol_mm=merge_tol_mm)
+    if len(bars.edges) == 0:
+        raise StageError("the lattice has no bars left after clean-up")
+    workers = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    want_solids = bars.components()
+    strategies = [(leaf_size, 0.0), (max(3, leaf_size // 2), 0.0), (leaf_size + 4, 1e-4)]
+    failures: list[str] = []
+    for leaf, fuzzy in strategies:
+        method = f"bisection-tree leaf={leaf} workers={workers}" + (f" fuzzy={fuzzy:g}" if fuzzy else "")
+        try:
+            shape, _timing = _fuse_tree(bars, leaf, workers, fuzzy)
+            if not BRepCheck_Analyzer(shape).IsValid():
+                raise StageError("BRepCheck_Analyzer: the fused solid is not valid")
+            vol, mv, solids = _check_against_mesh(shape, bars, np.arange(len(bars.edges)),
+                                                  np.arange(len(bars.nodes)), VOLUME_TOLERANCE)
+            if solids != want_solids:
+                raise StageError(f"{solids} solids for {want_solids} connected components")
+        except StageError as exc:
+            failures.append(f"{method}: {exc}")
+            continue
+        part = Part(shape)
+        part.label = "splint"
+        return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, method, tuple(failures))
+    raise StageError("could not fuse the lattice into a valid solid:\n  " + "\n  ".join(failures))
