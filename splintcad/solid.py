@@ -390,7 +390,6 @@ class _Job:
     idx_edges: np.ndarray
     idx_nodes: np.ndarray
     parts: tuple[bytes, ...] = ()
-    part_volumes: tuple[float, ...] = ()
     fuzzy: float = 0.0
     parallel: bool = False
 
@@ -426,10 +425,11 @@ def _run_job(job: _Job) -> tuple[bytes, float, float]:
     """Worker: fuse one leaf or merge and check it; return (BRep text, volume mm^3, seconds).
 
     A leaf is checked against the mesh union of its own primitives (solid count
-    and volume; a few ms). A merge of parts A and B is checked by its volume:
-    max(V_A, V_B) <= V <= V_A + V_B (within the tolerance), and it must not have
-    more solids than its parts; the whole-lattice mesh comparison is done once
-    on the final solid (a mesh union per merge would cost more than the fuse).
+    and volume; a few ms). A merge must be done and must not have more solids
+    than its parts. Its volume is not computed: GProp takes 1.8 s on the whole
+    wrist solid, 12 s summed over the tree, and a merge that lost material
+    shows in the final solid's volume, which is compared with the mesh union
+    of everything (volumes only add up the tree).
     """
     t0 = time.perf_counter()
     bars = _BARS
@@ -437,10 +437,7 @@ def _run_job(job: _Job) -> tuple[bytes, float, float]:
     if job.parts:
         shapes = [_from_brep(p) for p in job.parts]
         shape = _fuse(shapes, job.fuzzy, job.parallel)
-        vol = _volume(shape)
-        lo, hi = max(job.part_volumes), sum(job.part_volumes)
-        if not lo * (1 - VOLUME_TOLERANCE) <= vol <= hi * (1 + VOLUME_TOLERANCE):
-            raise StageError(f"merge volume {vol:.1f} mm3 outside [{lo:.1f}, {hi:.1f}] of its parts")
+        vol = float("nan")
         if _count(shape, TopAbs_SOLID) > sum(_count(p, TopAbs_SOLID) for p in shapes):
             raise StageError("merge produced more solids than its parts")
     else:
@@ -522,8 +519,20 @@ def _bisection_order(centres: np.ndarray, leaf_size: int) -> list[np.ndarray]:
     return leaves
 
 
-def _fuse_tree(bars: BarSet, leaf_size: int, workers: int, fuzzy: float) -> tuple[TopoDS_Shape, dict]:
-    """Fuse leaves of the bisection, then merge pairwise level by level."""
+def _mesh_union_volume() -> tuple[float, int]:
+    """(volume mm^3, connected components) of the mesh union of all the worker's bars."""
+    assert _BARS is not None
+    mesh = _mesh_union_manifold(_BARS)
+    return mesh.volume(), len(mesh.decompose())
+
+
+def _fuse_tree(bars: BarSet, leaf_size: int, workers: int,
+               fuzzy: float) -> tuple[TopoDS_Shape, tuple[float, int], dict]:
+    """Fuse leaves of the bisection, then merge pairwise level by level.
+
+    Returns the shape, the (volume, components) of the mesh union of all bars
+    for the final check, and per-level timings.
+    """
     ne = len(bars.edges)
     centres = np.vstack([bars.nodes[bars.edges].mean(axis=1), bars.nodes])
     leaves = _bisection_order(centres, leaf_size)
@@ -543,6 +552,7 @@ def _fuse_tree(bars: BarSet, leaf_size: int, workers: int, fuzzy: float) -> tupl
         return out
 
     pool = None
+    mesh_future = None
     if workers > 1 and len(jobs) > 1:
         # fork: workers inherit the bars and the imports (spawn would re-import
         # OCP per worker, ~1-2 s, and re-run an unguarded __main__). The pool is
@@ -562,18 +572,23 @@ def _fuse_tree(bars: BarSet, leaf_size: int, workers: int, fuzzy: float) -> tupl
             for i in range(0, len(breps) - 1, 2):
                 ie = np.concatenate([groups[i][0], groups[i + 1][0]])
                 inn = np.concatenate([groups[i][1], groups[i + 1][1]])
-                merged_jobs.append(_Job(ie, inn, (breps[i][0], breps[i + 1][0]),
-                                        (breps[i][1], breps[i + 1][1]), fuzzy, parallel=len(breps) <= 3))
+                merged_jobs.append(_Job(ie, inn, (breps[i][0], breps[i + 1][0]), fuzzy,
+                                        parallel=len(breps) <= 3))
                 nxt_groups.append((ie, inn))
+            if len(merged_jobs) == 1 and pool is not None and mesh_future is None:
+                # From here on one merge per level runs in this process: let an
+                # idle worker compute the final check's mesh union meanwhile.
+                mesh_future = pool.submit(_mesh_union_volume)
             tail = [breps[-1]] if len(breps) % 2 else []
             if tail:
                 nxt_groups.append(groups[-1])
             breps = run(pool, merged_jobs) + tail
             groups = nxt_groups
+        mesh = mesh_future.result() if mesh_future is not None else _mesh_union_volume()
     finally:
         if pool is not None:
             pool.shutdown()
-    return _from_brep(breps[0][0]), timing
+    return _from_brep(breps[0][0]), mesh, timing
 
 
 def build_solid(
@@ -615,13 +630,20 @@ def build_solid(
     for leaf, fuzzy in strategies:
         method = f"bisection-tree leaf={leaf} workers={workers}" + (f" fuzzy={fuzzy:g}" if fuzzy else "")
         try:
-            shape, _timing = _fuse_tree(bars, leaf, workers, fuzzy)
+            shape, (mv, mesh_parts), _timing = _fuse_tree(bars, leaf, workers, fuzzy)
             if not BRepCheck_Analyzer(shape).IsValid():
                 raise StageError("BRepCheck_Analyzer: the fused solid is not valid")
-            vol, mv, solids = _check_against_mesh(shape, bars, np.arange(len(bars.edges)),
-                                                  np.arange(len(bars.nodes)), VOLUME_TOLERANCE)
-            if solids != want_solids:
-                raise StageError(f"{solids} solids for {want_solids} connected components")
+            solids = _count(shape, TopAbs_SOLID)
+            # Bars of non-adjacent nodes may overlap (thin triangles), so the
+            # mesh union's pieces, not the graph's components, say how many
+            # solids there must be.
+            if solids != mesh_parts:
+                raise StageError(f"{solids} solids, the mesh union has {mesh_parts} pieces "
+                                 f"({want_solids} graph components)")
+            vol = _volume(shape)
+            if abs(vol - mv) > VOLUME_TOLERANCE * mv:
+                raise StageError(f"volume {vol:.1f} mm3 differs from the mesh union's {mv:.1f} mm3 "
+                                 f"by {100 * (vol / mv - 1):+.2f} %")
         except StageError as exc:
             failures.append(f"{method}: {exc}")
             continue
