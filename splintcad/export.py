@@ -88,17 +88,21 @@ def _mesh_absolute(shape, deflection_mm: float, angular_deflection_deg: float) -
 
 
 def export_stl(shape, path: str | os.PathLike, deflection_mm: float = 0.05,
-               angular_deflection_deg: float = 15.0) -> Path:
+               angular_deflection_deg: float = 30.0) -> Path:
     """Write a binary STL tessellated from the B-rep; checked watertight before the rename.
 
     Args:
         shape: build123d Shape (a Part from :func:`splintcad.solid.build_solid`).
         deflection_mm: absolute chordal deflection (largest distance between a
             triangle and the true surface), mm.
-        angular_deflection_deg: largest angle between neighbouring triangles' normals.
+        angular_deflection_deg: largest angle between neighbouring triangles'
+            normals. The 30 degree default leaves ``deflection_mm`` in control
+            for 2 mm bars (0.05 mm needs about 14 segments per circle, 26
+            degrees); 15 degrees would override it.
 
     Raises :class:`StageError` (and writes nothing) when the mesh is not
-    watertight, or its volume is more than 1 % off the B-rep's.
+    watertight, or its volume differs from the B-rep's by more than the
+    deflection allows (1.1 x deflection x area + 0.1 %).
     """
     import trimesh
 
@@ -121,15 +125,18 @@ def export_stl(shape, path: str | os.PathLike, deflection_mm: float = 0.05,
             mesh.update_faces(mesh.nondegenerate_faces())
         if not mesh.is_watertight:
             raise StageError(f"{path}: tessellation is not watertight")
+        # Facets lie within deflection_mm of the surface, so the volumes may
+        # differ by at most about deflection x area; more means lost pieces.
         brep_volume = shape.volume
-        if abs(mesh.volume - brep_volume) > 0.01 * brep_volume:
+        allowed = 1.1 * deflection_mm * mesh.area + 1e-3 * brep_volume
+        if abs(mesh.volume - brep_volume) > allowed:
             raise StageError(f"{path}: mesh volume {mesh.volume:.1f} mm3 vs B-rep {brep_volume:.1f} mm3")
         mesh.export(tmp, file_type="stl")
     return path
 
 
 def export_3mf(shape_or_parts, path: str | os.PathLike, deflection_mm: float = 0.05,
-               angular_deflection_deg: float = 15.0) -> Path:
+               angular_deflection_deg: float = 30.0) -> Path:
     """Write 3MF (mm) through build123d's Mesher, one mesh object per labelled part.
 
     The shapes are triangulated first with the absolute ``deflection_mm``; the

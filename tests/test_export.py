@@ -1,0 +1,70 @@
+"""Export: STEP names and units, watertight STL with absolute deflection, 3MF, weight."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from splintcad.errors import StageError
+from splintcad.export import export_3mf, export_step, export_stl, weight_g
+from splintcad.solid import build_solid
+
+from test_solid import cylinder_patch
+
+
+@pytest.fixture(scope="module")
+def part():
+    return build_solid(cylinder_patch(4, 3), workers=1).part
+
+
+def test_weight():
+    assert weight_g(1000.0) == pytest.approx(1.24)
+    assert weight_g(1000.0, 1.0) == pytest.approx(1.0)
+
+
+def test_step_is_mm_and_named(part, tmp_path):
+    path = export_step(part, tmp_path / "splint.step")
+    text = path.read_text(errors="replace")
+    assert "PRODUCT('splint'" in text
+    assert ".MILLI." in text
+    again = export_step(part, tmp_path / "again.step").read_text(errors="replace")
+    assert again == text  # fixed timestamp: same shape, same file
+    from build123d import import_step
+    assert import_step(path).volume == pytest.approx(part.volume, rel=1e-4)
+
+
+def test_step_assembly_keeps_part_names(part, tmp_path):
+    top = part.moved(part.location)
+    bottom = part.translate((0, 0, 100))
+    text = export_step({"top": top, "bottom": bottom}, tmp_path / "two.step").read_text(errors="replace")
+    assert "PRODUCT('top'" in text and "PRODUCT('bottom'" in text
+
+
+def test_stl_watertight_and_absolute_deflection(part, tmp_path):
+    coarse = trimesh.load(export_stl(part, tmp_path / "coarse.stl", deflection_mm=0.2, angular_deflection_deg=60))
+    fine = trimesh.load(export_stl(part, tmp_path / "fine.stl", deflection_mm=0.01, angular_deflection_deg=60))
+    assert coarse.is_watertight and fine.is_watertight
+    assert len(fine.faces) > 2 * len(coarse.faces)
+    assert fine.volume == pytest.approx(part.volume, rel=0.005)
+    # Absolute deflection: inscribed facets lie at most deflection_mm inside the surface.
+    assert 0 < part.volume - fine.volume < 0.01 * fine.area
+    assert 0 < part.volume - coarse.volume < 0.2 * coarse.area
+
+
+def test_bad_stl_is_not_written(part, tmp_path):
+    with pytest.raises(ValueError):
+        export_stl(part, tmp_path / "bad.stl", deflection_mm=0)
+    assert not list(tmp_path.iterdir())
+
+
+def test_stl_not_watertight_raises(tmp_path):
+    from build123d import Rectangle
+    with pytest.raises(StageError, match="watertight"):
+        export_stl(Rectangle(10, 10).face(), tmp_path / "open.stl")
+    assert not list(tmp_path.iterdir())
+
+
+def test_3mf(part, tmp_path):
+    path = export_3mf(part, tmp_path / "splint.3mf", deflection_mm=0.05)
+    scene = trimesh.load(path)
+    mesh = trimesh.util.concatenate(list(scene.geometry.values()))
+    assert mesh.volume == pytest.approx(part.volume, rel=0.01)

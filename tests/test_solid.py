@@ -1,0 +1,106 @@
+"""B-rep builder: validity, one solid, volume against the mesh union, clean-up."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from splintcad.lattice import Lattice, read_lattice
+from splintcad.solid import DEFAULT_NODE_RADIUS_FACTOR, build_solid, mesh_union, prepare_bars
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def cylinder_patch(nu: int = 5, nv: int = 4, spacing: float = 13.0, radius: float = 40.0) -> Lattice:
+    """A triangulated patch of a cylinder (staggered rows), edges about ``spacing`` mm."""
+    u = np.arange(nu) * spacing / radius
+    z = np.arange(nv) * spacing * 0.866
+    uu, zz = np.meshgrid(u, z)
+    uu = uu + (np.arange(nv)[:, None] % 2) * 0.5 * spacing / radius
+    v = np.stack([radius * np.cos(uu), radius * np.sin(uu), zz], -1).reshape(-1, 3)
+    a = (np.arange(nv - 1)[:, None] * nu + np.arange(nu - 1)[None, :]).ravel()
+    even = np.repeat(np.arange(nv - 1) % 2 == 0, nu - 1)
+    b, c, d = a + 1, a + nu, a + nu + 1
+    f1 = np.where(even[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
+    f2 = np.where(even[:, None], np.stack([b, d, c], 1), np.stack([a, d, c], 1))
+    return Lattice(v, np.vstack([f1, f2]))
+
+
+@pytest.fixture(scope="module")
+def small():
+    lattice = cylinder_patch()
+    return lattice, build_solid(lattice)
+
+
+def test_small_lattice_is_one_valid_solid(small):
+    lattice, res = small
+    assert res.valid and res.solids == 1
+    assert res.part.label == "splint"
+    assert res.part.is_valid
+    assert len(res.part.solids()) == 1
+    assert abs(res.volume_error) < 0.01
+    assert res.part.volume == pytest.approx(res.volume_mm3, rel=1e-6)
+    assert res.bars.summary()["dropped_edges"] == 0
+
+
+def test_volume_matches_independent_mesh_union(small):
+    lattice, res = small
+    mesh = mesh_union(lattice)
+    assert mesh.is_watertight
+    assert res.volume_mm3 == pytest.approx(mesh.volume, rel=0.01)
+
+
+def test_deterministic(small):
+    lattice, res = small
+    again = build_solid(lattice, workers=1)
+    assert again.volume_mm3 == pytest.approx(res.volume_mm3, rel=1e-9)
+    assert len(again.part.faces()) == len(res.part.faces())
+
+
+def test_per_edge_radius_thicker_rim():
+    lattice = cylinder_patch(4, 3)
+    e = lattice.edges
+    rim = np.isin(e, lattice.boundary_vertices).all(axis=1)
+    radius = np.where(rim, 2.5, 2.0)
+    res = build_solid(lattice, bar_radius_mm=radius)
+    thin = build_solid(lattice)
+    assert res.solids == 1 and abs(res.volume_error) < 0.01
+    assert res.volume_mm3 > thin.volume_mm3
+    # Default spheres follow the thickest bar at each node.
+    assert res.bars.node_radius.max() == pytest.approx(DEFAULT_NODE_RADIUS_FACTOR * 2.5)
+
+
+def test_short_edges_and_coincident_nodes_are_merged_and_reported():
+    base = cylinder_patch(4, 3)
+    v = base.vertices.copy()
+    v[1] = v[0] + (v[1] - v[0]) * (3.0 / np.linalg.norm(v[1] - v[0]))  # a 3 mm edge < 4 mm diameter
+    # A duplicate of vertex 5 0.01 mm away, used by one extra triangle.
+    v = np.vstack([v, v[5] + [0.01, 0, 0]])
+    f = np.vstack([base.faces, [[len(v) - 1, 6, 9]]])
+    bars = prepare_bars(Lattice(v, f))
+    groups = {tuple(g) for g in bars.merged_groups}
+    assert (0, 1) in groups
+    assert (5, len(v) - 1) in groups
+    assert [0, 1] in bars.short_edges.tolist()
+    assert bars.dropped_edges > 0
+    assert np.linalg.norm(bars.nodes[:, None] - bars.nodes[None], axis=2)[np.triu_indices(len(bars.nodes), 1)].min() > 4
+    assert build_solid(bars).solids == 1
+
+
+def test_tangent_node_radius_is_refused():
+    with pytest.raises(ValueError, match="tangent"):
+        prepare_bars(cylinder_patch(3, 3), node_radius_mm=2.0)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared data not available")
+def test_paper_draft_lattice():
+    lattice = read_lattice(DATA / "wrist_draft_lattice.obj")
+    res = build_solid(lattice)
+    assert res.valid and res.solids == 1
+    assert abs(res.volume_error) < 0.01
+    # 691 bars after merging 12 short edges of the draft (7 node groups).
+    assert len(res.bars.edges) < len(lattice.edges)
+    assert res.bars.merged_groups
+    from splintcad.export import weight_g
+    assert 100 < weight_g(res.volume_mm3) < 125
