@@ -1,0 +1,78 @@
+"""Benchmark: OCCT B-rep fuse (build_solid) vs manifold3d mesh union of the same bars.
+
+Prints, per lattice size, the median wall time of both over ``--repeats`` runs
+made in the same process one after the other, and their ratio.
+
+    .venv/bin/python bench/bench_solid.py --sizes 200 700 --repeats 3
+
+Size 700 is the paper's draft (/work/shared/data or ../shared/data) when it is
+present; other sizes are staggered-triangle patches of a half cylinder at 13 mm
+spacing (about 3 edges per node).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from splintcad.lattice import Lattice, read_lattice
+from splintcad.solid import build_solid, mesh_union, prepare_bars
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def patch(n_edges: int, spacing: float = 13.0) -> Lattice:
+    """A staggered triangle grid on a half cylinder with about ``n_edges`` edges."""
+    n = max(3, int(round(np.sqrt(n_edges / 3.0))))
+    nu, nv = n + 1, n
+    radius = nu * spacing / np.pi
+    u = np.arange(nu) * spacing / radius
+    z = np.arange(nv) * spacing * 0.866
+    uu, zz = np.meshgrid(u, z)
+    uu = uu + (np.arange(nv)[:, None] % 2) * 0.5 * spacing / radius
+    v = np.stack([radius * np.cos(uu), radius * np.sin(uu), zz], -1).reshape(-1, 3)
+    a = (np.arange(nv - 1)[:, None] * nu + np.arange(nu - 1)[None, :]).ravel()
+    even = np.repeat(np.arange(nv - 1) % 2 == 0, nu - 1)
+    b, c, d = a + 1, a + nu, a + nu + 1
+    f1 = np.where(even[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
+    f2 = np.where(even[:, None], np.stack([b, d, c], 1), np.stack([a, d, c], 1))
+    return Lattice(v, np.vstack([f1, f2]))
+
+
+def lattice_for(size: int) -> tuple[str, Lattice]:
+    if size == 700 and (DATA / "wrist_draft_lattice.obj").is_file():
+        return "wrist draft", read_lattice(DATA / "wrist_draft_lattice.obj")
+    return "cylinder patch", patch(size)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[200, 700, 2000, 5000])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=None)
+    args = ap.parse_args()
+    print(f"{'lattice':>15} {'edges':>6} {'bars':>5} {'occt s':>8} {'manifold s':>10} {'ratio':>6} "
+          f"{'vol diff %':>10} {'solids':>6} valid")
+    for size in args.sizes:
+        name, lattice = lattice_for(size)
+        bars = prepare_bars(lattice)
+        t_occt, t_mesh = [], []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            mesh = mesh_union(bars)
+            t_mesh.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            res = build_solid(bars, workers=args.workers)
+            t_occt.append(time.perf_counter() - t)
+        occt, man = statistics.median(t_occt), statistics.median(t_mesh)
+        print(f"{name:>15} {len(lattice.edges):>6} {len(bars.edges):>5} {occt:>8.1f} {man:>10.2f} "
+              f"{occt / man:>6.1f} {100 * (res.volume_mm3 / mesh.volume - 1):>10.3f} {res.solids:>6} "
+              f"{res.valid}  [{res.method}; runs occt {', '.join(f'{x:.1f}' for x in t_occt)}]", flush=True)
+
+
+if __name__ == "__main__":
+    main()
