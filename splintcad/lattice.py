@@ -58,8 +58,9 @@ class Lattice:
     surface: Surface | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        v = np.ascontiguousarray(self.vertices, dtype=np.float64)
-        f = np.ascontiguousarray(self.faces, dtype=np.int64)
+        # Copy: freezing below must not lock the caller's own arrays.
+        v = np.array(self.vertices, dtype=np.float64, order="C", copy=True)
+        f = np.array(self.faces, dtype=np.int64, order="C", copy=True)
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError(f"vertices must be (n, 3), got {v.shape}")
         if f.ndim != 2 or f.shape[1] != 3:

@@ -81,8 +81,8 @@ class DesignParams:
     clearance_mm: float = 0.0
     trim_distal_mm: float | None = None
     trim_proximal_mm: float | None = None
-    trim_distal_fraction: float = 0.25
-    trim_proximal_fraction: float = 0.95
+    trim_distal_fraction: float = 0.06
+    trim_proximal_fraction: float = 0.93
     planes: tuple[Plane, ...] = ()
     spacing_mm: float = 13.0
     optimizer: str = "default"

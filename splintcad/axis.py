@@ -1,0 +1,137 @@
+"""Limb axis from the geometry, and the cross-section profile along it.
+
+The axis is the principal direction of the skin surface (area-weighted PCA of
+the triangle centroids, so scan density does not bias it). Its sign is chosen
+so that ``t`` grows from the distal end (hand, foot) to the proximal end: the
+distal end is the one whose last 15 % of length has the smaller mean
+cross-section, which holds for a forearm (wrist narrower than the elbow) and for
+a scan ending in a hand (digits are thin).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+
+@dataclass(frozen=True, eq=False)
+class LimbAxis:
+    """A limb's axis line and frame. Lengths in mm.
+
+    ``t`` (mm along ``direction`` from ``origin``) runs from ``t_distal`` at the
+    distal end of the scan to ``t_proximal`` at the proximal end.
+    """
+
+    origin: np.ndarray  # (3,) a point on the axis
+    direction: np.ndarray  # (3,) unit, distal -> proximal
+    u: np.ndarray  # (3,) unit, second principal direction (cross-section width)
+    v: np.ndarray  # (3,) unit, third principal direction (cross-section depth)
+    t_distal: float
+    t_proximal: float
+
+    @property
+    def length_mm(self) -> float:
+        return self.t_proximal - self.t_distal
+
+    def point(self, t: float | np.ndarray) -> np.ndarray:
+        """Point(s) on the axis at axial coordinate ``t`` mm."""
+        return self.origin + np.multiply.outer(np.asarray(t, float), self.direction)
+
+    def coordinates(self, points: np.ndarray) -> np.ndarray:
+        """(n, 3) coordinates (t, u, v) of points in the axis frame, mm."""
+        d = np.asarray(points, float) - self.origin
+        return np.stack([d @ self.direction, d @ self.u, d @ self.v], axis=-1)
+
+    def as_dict(self) -> dict:
+        return {"origin": self.origin.tolist(), "direction": self.direction.tolist(),
+                "u": self.u.tolist(), "v": self.v.tolist(),
+                "t_distal": self.t_distal, "t_proximal": self.t_proximal, "length_mm": self.length_mm}
+
+
+@dataclass(frozen=True, eq=False)
+class Profile:
+    """Cross-sections of the skin perpendicular to the axis, sampled along it.
+
+    Arrays are indexed by section; ``t`` in mm along the axis.
+    """
+
+    t: np.ndarray  # (k,) axial positions, mm
+    loops: np.ndarray  # (k,) number of closed section curves (1 = one limb, >1 = digits)
+    width_mm: np.ndarray  # (k,) extent of the largest section along the axis frame's u
+    depth_mm: np.ndarray  # (k,) ... along v
+    perimeter_mm: np.ndarray  # (k,) perimeter of the largest section
+    centre: np.ndarray  # (k, 3) centroid of the largest section curve
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k).round(3).tolist() for k in
+                ("t", "loops", "width_mm", "depth_mm", "perimeter_mm")}
+
+
+def limb_axis(mesh: trimesh.Trimesh) -> LimbAxis:
+    """The principal axis of a skin mesh, oriented distal -> proximal."""
+    centres = mesh.triangles_center
+    weights = mesh.area_faces / mesh.area
+    origin = weights @ centres
+    d = centres - origin
+    cov = (d * weights[:, None]).T @ d
+    _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues
+    direction, u, v = vecs[:, 2], vecs[:, 1], vecs[:, 0]
+    # eigh's signs are arbitrary: fix u and v deterministically, then orient the axis.
+    u = u * (1 if u[np.argmax(np.abs(u))] > 0 else -1)
+    t = mesh.vertices @ direction - origin @ direction
+    radial = np.linalg.norm((mesh.vertices - origin) - np.outer(t, direction), axis=1)
+    lo, hi = t.min(), t.max()
+    band = 0.15 * (hi - lo)
+    low_end, high_end = radial[t < lo + band].mean(), radial[t > hi - band].mean()
+    if high_end < low_end:  # the high end is distal: flip so t grows proximally
+        direction, t, lo, hi = -direction, -t, -hi, -lo
+    v = np.cross(direction, u)
+    return LimbAxis(origin, direction, u, v, float(lo), float(hi))
+
+
+def profile(mesh: trimesh.Trimesh, axis: LimbAxis, step_mm: float = 2.0) -> Profile:
+    """Sections every ``step_mm`` along the axis, from distal to proximal end."""
+    t = np.arange(axis.t_distal + 0.5 * step_mm, axis.t_proximal, step_mm)
+    lines, to_3d, _ = trimesh.intersections.mesh_multiplane(
+        mesh, plane_origin=axis.origin, plane_normal=axis.direction, heights=t)
+    loops = np.zeros(len(t), dtype=int)
+    width, depth, perim = np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))
+    centre = np.zeros((len(t), 3))
+    for k, segs2d in enumerate(lines):  # one iteration per section, vectorised inside
+        if len(segs2d) == 0:
+            continue
+        seg3d = _to_world(segs2d, to_3d[k])
+        labels, n = section_loops(seg3d)
+        lengths = np.linalg.norm(seg3d[:, 1] - seg3d[:, 0], axis=1)
+        loop_len = np.bincount(labels, lengths, minlength=n)
+        loops[k] = int(np.count_nonzero(loop_len > 1e-6))
+        main = labels == np.argmax(loop_len)
+        pts = seg3d[main].reshape(-1, 3)
+        tuv = axis.coordinates(pts)
+        width[k], depth[k] = np.ptp(tuv[:, 1]), np.ptp(tuv[:, 2])
+        perim[k] = loop_len.max()
+        mid = seg3d[main].mean(axis=1)
+        centre[k] = lengths[main] @ mid / lengths[main].sum()
+    return Profile(t, loops, width, depth, perim, centre)
+
+
+def _to_world(segs2d: np.ndarray, to_3d: np.ndarray) -> np.ndarray:
+    """(n, 2, 2) plane segments from ``mesh_multiplane`` back to (n, 2, 3) world points."""
+    flat = np.column_stack([segs2d.reshape(-1, 2), np.zeros(2 * len(segs2d))])
+    return trimesh.transform_points(flat, to_3d).reshape(-1, 2, 3)
+
+
+def section_loops(segments: np.ndarray, tol_mm: float = 1e-6) -> tuple[np.ndarray, int]:
+    """Label each (2, 3) section segment with the closed curve it belongs to."""
+    pts = segments.reshape(-1, 3)
+    keys = np.round(pts / max(tol_mm, 1e-9)).astype(np.int64)
+    _, node = np.unique(keys, axis=0, return_inverse=True)
+    node = node.ravel().reshape(-1, 2)
+    n_nodes = int(node.max()) + 1
+    graph = coo_matrix((np.ones(len(node)), (node[:, 0], node[:, 1])), shape=(n_nodes, n_nodes))
+    n, node_label = connected_components(graph, directed=False)
+    return node_label[node[:, 0]], n

@@ -1,0 +1,202 @@
+"""The build pipeline: a sequence of named stages over one :class:`BuildState`.
+
+Each stage is a function ``stage(state) -> dict`` that reads what earlier
+stages left in the state, stores its own result there, and returns the facts
+it wants in ``report.json``. :func:`build` times every stage, prints a progress
+line per stage, and writes the outputs atomically. Later stages plug in by
+appending to :data:`STAGES`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from . import __version__
+from .axis import LimbAxis, Profile, limb_axis, profile
+from .io import atomic_write
+from .lattice import Lattice, write_lattice
+from .measure import measure
+from .offset import offset_surface
+from .optimize import optimize
+from .params import DesignParams
+from .remesh import remesh
+from .scan import ScanRepair, load_scan, prepare_scan
+from .synthetic import forearm
+from .trim import trim
+
+EXAMPLE = "example"  # the source name of the built-in synthetic forearm
+
+
+@dataclass
+class BuildState:
+    """What the stages have made so far (each stage fills its fields)."""
+
+    source: str
+    params: DesignParams
+    outdir: Path | None = None
+    scan: trimesh.Trimesh | None = None
+    repair: ScanRepair | None = None
+    axis: LimbAxis | None = None
+    profile: Profile | None = None
+    offset: trimesh.Trimesh | None = None
+    patch: trimesh.Trimesh | None = None
+    draft: Lattice | None = None
+    lattice: Lattice | None = None
+    extra: dict[str, Any] = field(default_factory=dict)  # results of plugged-in stages
+    outputs: dict[str, str] = field(default_factory=dict)
+
+
+Stage = tuple[str, Callable[[BuildState], dict]]
+
+
+def stage_load(state: BuildState) -> dict:
+    if state.source == EXAMPLE:
+        state.scan, state.repair = prepare_scan(forearm(seed=state.params.seed), state.params.units,
+                                                source="built-in example")
+    else:
+        state.scan, state.repair = load_scan(state.source, state.params.units)
+    m = state.scan
+    return {"repair": state.repair.as_dict(), "vertices": len(m.vertices), "faces": len(m.faces),
+            "extent_mm": np.ptp(m.vertices, axis=0).round(3).tolist()}
+
+
+def stage_axis(state: BuildState) -> dict:
+    state.axis = limb_axis(state.scan)
+    state.profile = profile(state.scan, state.axis)
+    return {"axis": state.axis.as_dict(), "profile": state.profile.as_dict()}
+
+
+def stage_offset(state: BuildState) -> dict:
+    state.offset, report = offset_surface(state.scan, state.params.offset_mm)
+    return report.as_dict()
+
+
+def stage_trim(state: BuildState) -> dict:
+    state.patch, report = trim(state.offset, state.axis, state.profile, state.params)
+    return report.as_dict()
+
+
+def stage_remesh(state: BuildState) -> dict:
+    p = state.params
+    state.draft = state.lattice = remesh(state.patch, p.spacing_mm, p.bar_radius_mm)
+    return {"measures": measure(state.draft).as_dict()}
+
+
+def stage_optimize(state: BuildState) -> dict:
+    mode = state.params.optimizer
+    if mode == "off":
+        return {"mode": "off"}
+    result = optimize(state.draft, mode=mode)
+    state.lattice = result.lattice
+    return {"mode": mode, "steps": result.steps, "stop": result.stop_reason,
+            "before": measure(state.draft).as_dict(), "after": measure(state.lattice).as_dict()}
+
+
+DRAFT_STAGES: list[Stage] = [
+    ("load", stage_load),
+    ("axis", stage_axis),
+    ("offset", stage_offset),
+    ("trim", stage_trim),
+    ("remesh", stage_remesh),
+]
+STAGES: list[Stage] = DRAFT_STAGES + [
+    ("optimize", stage_optimize),
+]
+
+
+def draft_lattice(source: str | os.PathLike = EXAMPLE, params: DesignParams | None = None) -> Lattice:
+    """The remeshed draft lattice of a scan (or of the built-in example), in memory."""
+    state, _ = run_stages(BuildState(str(source), params or DesignParams()), DRAFT_STAGES, progress=None)
+    return state.draft
+
+
+def run_stages(state: BuildState, stages: list[Stage],
+               progress: Callable[[str], None] | None = print) -> tuple[BuildState, dict]:
+    """Run ``stages`` in order on ``state``; return it with the per-stage report."""
+    report: dict[str, Any] = {"stages": {}, "timings_s": {}}
+    for name, run in stages:
+        start = time.perf_counter()
+        facts = run(state)
+        elapsed = time.perf_counter() - start
+        report["stages"][name] = facts
+        report["timings_s"][name] = round(elapsed, 3)
+        if progress:
+            progress(f"[{name:>9}] {elapsed:6.2f} s  {_summary(name, state, facts)}")
+    return state, report
+
+
+def build(source: str | os.PathLike, outdir: str | os.PathLike, params: DesignParams | None = None,
+          stages: list[Stage] | None = None,
+          progress: Callable[[str], None] | None = print) -> tuple[BuildState, dict]:
+    """Run the whole pipeline on a scan file (or ``"example"``) and write ``outdir``.
+
+    Writes ``lattice.obj`` (the final lattice), ``draft_lattice.obj`` and
+    ``report.json`` (parameters, inferred units and axis, every stage's facts and
+    time). Files are written only after every stage succeeded, each atomically.
+    """
+    params = params or DesignParams()
+    outdir = Path(outdir)
+    state = BuildState(str(source), params, outdir)
+    state, report = run_stages(state, stages if stages is not None else STAGES, progress)
+    outdir.mkdir(parents=True, exist_ok=True)
+    state.outputs["draft_lattice.obj"] = str(write_lattice(state.draft, outdir / "draft_lattice.obj"))
+    state.outputs["lattice.obj"] = str(write_lattice(state.lattice, outdir / "lattice.obj"))
+    full = {
+        "splintcad": __version__,
+        "source": str(source),
+        "parameters": params.as_dict(),
+        "units": {"used": state.repair.units, "inferred": state.repair.units_inferred},
+        "axis": state.axis.as_dict(),
+        "lattice": measure(state.lattice).as_dict(),
+        **report,
+        "timings_s": {**report["timings_s"], "total": round(sum(report["timings_s"].values()), 3)},
+        "outputs": sorted([*state.outputs, "report.json"]),
+    }
+    atomic_write(outdir / "report.json", json.dumps(_jsonable(full), indent=2).encode())
+    if progress:
+        progress(f"wrote {', '.join(sorted([*state.outputs, 'report.json']))} to {outdir}")
+    return state, full
+
+
+def _summary(name: str, state: BuildState, facts: dict) -> str:
+    if name == "load":
+        r = state.repair
+        how = "inferred" if r.units_inferred else "given"
+        return (f"{facts['vertices']} vertices, units {r.units} ({how}), "
+                f"{r.dropped_components} debris pieces dropped, {r.filled_holes} holes filled")
+    if name == "axis":
+        return f"axis length {state.axis.length_mm:.1f} mm"
+    if name == "offset":
+        return (f"offset {facts['offset_mm']:g} mm, deviation <= {facts['face_deviation_max_mm']:.2f} mm, "
+                f"{facts['self_intersecting_faces']} self-intersecting faces")
+    if name == "trim":
+        return (f"patch {facts['distal_cut_mm']:.0f}-{facts['proximal_cut_mm']:.0f} mm from the distal end, "
+                f"{facts['boundary_loops']} rims")
+    if name == "remesh":
+        return measure(state.draft).summary()
+    if name == "optimize" and "after" in facts:
+        return f"{facts['mode']}, {facts['steps']} steps ({facts['stop']}): {measure(state.lattice).summary()}"
+    return facts.get("summary", "")
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
