@@ -82,7 +82,7 @@ class DesignParams:
     trim_distal_mm: float | None = None
     trim_proximal_mm: float | None = None
     trim_distal_fraction: float = 0.06
-    trim_proximal_fraction: float = 0.93
+    trim_proximal_fraction: float = 0.85
     planes: tuple[Plane, ...] = ()
     spacing_mm: float = 13.0
     optimizer: str = "default"

@@ -10,7 +10,8 @@ plane cuts leave rims of 1 mm edges. So:
 2. isotropic remeshing at the target length;
 3. merge vertices closer than ``RIM_MERGE_FRACTION`` of the target: after step 2
    only rim edges are that short (interior ones are >= 4/5 of the target);
-4. isotropic remeshing again, to even out the triangles next to the merged rim.
+4. isotropic remeshing again, to even out the triangles next to the merged rim;
+5. every node moved to its closest point on the patch itself.
 
 ``targetlen`` is not the mean edge length MeshLab produces, so the target is
 corrected by the measured ratio (at most ``TARGET_CORRECTIONS`` times) until
@@ -41,6 +42,9 @@ def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
     target = spacing_mm
     for _ in range(TARGET_CORRECTIONS + 1):
         vertices, faces = _isotropic(patch, target, iterations)
+        # MeshLab reprojects onto its decimated working copy; put the nodes back
+        # on the patch itself (moves of up to ~2 mm, mean ~0.2 mm).
+        vertices, _, _ = trimesh.proximity.closest_point(patch, vertices)
         lattice = Lattice(vertices, faces, bar_radius_mm, Surface(np.asarray(patch.vertices), np.asarray(patch.faces)))
         ratio = spacing_mm / lattice.edge_lengths.mean()
         if abs(ratio - 1) < 0.02:

@@ -22,7 +22,7 @@ from .axis import LimbAxis, Profile
 from .errors import StageError
 from .params import DesignParams, Plane
 
-HAND_WIDTH_RATIO = 1.2  # palm + thenar start where the section is 20 % wider than the wrist
+HAND_WIDTH_RATIO = 1.25  # the thenar web starts where the section is 25 % wider than the wrist
 HAND_MARGIN_MM = 3.0  # keep this far proximal of where the hand starts
 WRAP_BINS = 36  # a piece "wraps the axis" when its faces fill these angular bins
 WRAP_MIN_FILLED = 33

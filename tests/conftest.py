@@ -1,0 +1,47 @@
+"""Shared fixtures: the real demo data (when ../shared exists) and built pipelines."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+WRIST_SCAN = SHARED_DATA / "wrist_scan.obj"
+WRIST_DRAFT = SHARED_DATA / "wrist_draft_lattice.obj"
+
+
+def _need(path: Path) -> Path:
+    if not path.is_file():
+        pytest.skip(f"real demo data not available ({path})")
+    return path
+
+
+@pytest.fixture(scope="session")
+def wrist_scan_path() -> Path:
+    return _need(WRIST_SCAN)
+
+
+@pytest.fixture(scope="session")
+def wrist_draft_path() -> Path:
+    return _need(WRIST_DRAFT)
+
+
+@pytest.fixture(scope="session")
+def example_draft_state():
+    """The built-in example through the draft stages (load .. remesh), once per session."""
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import DRAFT_STAGES, EXAMPLE, BuildState, run_stages
+
+    state, report = run_stages(BuildState(EXAMPLE, DesignParams()), DRAFT_STAGES, progress=None)
+    return state, report
+
+
+@pytest.fixture(scope="session")
+def wrist_draft_state(wrist_scan_path):
+    """The real wrist scan through the draft stages, once per session."""
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import DRAFT_STAGES, BuildState, run_stages
+
+    state, report = run_stages(BuildState(str(wrist_scan_path), DesignParams()), DRAFT_STAGES, progress=None)
+    return state, report

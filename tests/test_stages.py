@@ -1,0 +1,128 @@
+"""Stages 2-4 (offset, trim, remesh) on the built-in example and the real wrist scan."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from splintcad.errors import StageError
+from splintcad.lattice import read_lattice
+from splintcad.measure import measure
+from splintcad.params import DesignParams
+from splintcad.trim import trim
+
+# Distance-field offset: stated tolerance on |distance to skin - offset|.
+OFFSET_TOLERANCE_MM = 0.5
+
+
+def _states(request):
+    return [request.getfixturevalue("example_draft_state")] + (
+        [request.getfixturevalue("wrist_draft_state")] if request.node.get_closest_marker("wrist") else [])
+
+
+@pytest.fixture(params=["example", "wrist"])
+def draft_state(request):
+    name = "example_draft_state" if request.param == "example" else "wrist_draft_state"
+    return request.getfixturevalue(name)
+
+
+def _sample(points: np.ndarray, n: int = 4000) -> np.ndarray:
+    rng = np.random.default_rng(1)
+    return points[rng.choice(len(points), min(n, len(points)), replace=False)]
+
+
+def test_offset_is_at_bar_radius_within_tolerance(draft_state):
+    state, report = draft_state
+    off = state.offset
+    assert off.is_watertight and off.volume > state.scan.volume
+    # Independent check on random surface points, not just the mesh vertices.
+    points, _ = trimesh.sample.sample_surface(off, 4000, seed=2)
+    _, dist, _ = trimesh.proximity.closest_point(state.scan, points)
+    assert np.abs(dist - state.params.offset_mm).max() < OFFSET_TOLERANCE_MM
+    facts = report["stages"]["offset"]
+    assert facts["face_deviation_max_mm"] < OFFSET_TOLERANCE_MM
+    assert facts["self_intersecting_faces"] == 0
+
+
+def test_offset_has_no_self_intersections_in_concave_places(wrist_draft_state):
+    """The web between thumb and palm: vertex-normal offsets fold here, a distance field does not."""
+    from splintcad.offset import _self_intersections
+
+    state, _ = wrist_draft_state
+    assert _self_intersections(state.offset) == 0
+
+
+def test_patch_is_one_open_tube_with_two_rims(draft_state):
+    state, _ = draft_state
+    lattice = state.draft
+    assert len(state.patch.split(only_watertight=False)) == 1
+    assert len(lattice.boundary_loops) == 2
+    # The two rims are the two ends of the tube: far apart along the axis.
+    t = [state.axis.coordinates(lattice.vertices[loop])[:, 0].mean() for loop in lattice.boundary_loops]
+    assert abs(t[0] - t[1]) > 80
+
+
+def test_wrist_patch_covers_the_papers_stretch_but_no_thumb(wrist_draft_state, wrist_draft_path):
+    state, _ = wrist_draft_state
+    axis = state.axis
+    paper = read_lattice(wrist_draft_path)
+    t_ours = axis.coordinates(state.patch.vertices)[:, 0]
+    rims = [axis.coordinates(paper.vertices[loop])[:, 0] for loop in paper.boundary_loops]
+    ends = sorted(rims[:2], key=np.mean)  # the two tube ends; rims[2] is the paper's thumb hole
+    thumb_hole = rims[2]
+    # Same proximal end as the paper's draft (within a strut)...
+    assert abs(t_ours.max() - ends[1].mean()) < 13
+    # ...and distally we stop where the paper's thumb hole begins, not further.
+    assert t_ours.min() >= thumb_hole.max() - 2
+    assert t_ours.min() <= thumb_hole.max() + 15
+    assert np.ptp(t_ours) > 0.5 * (ends[1].mean() - ends[0].mean())
+    # No thumb: the paper's thumb-hole rim stays clear of our patch...
+    _, d, _ = trimesh.proximity.closest_point(state.patch, paper.vertices[paper.boundary_loops[2]])
+    assert d.min() > 5
+    # ...and every cross-section of the patch is one limb, no wider than the hand detector allows.
+    prof = state.profile
+    inside = (prof.t > t_ours.min()) & (prof.t < t_ours.max())
+    assert (prof.loops[inside] == 1).all()
+
+
+def test_mean_edge_length_within_10_percent_of_spacing(draft_state):
+    state, _ = draft_state
+    m = measure(state.draft)
+    assert abs(m.edge_length_mean_mm - state.params.spacing_mm) < 0.1 * state.params.spacing_mm
+    assert m.surface_distance_max_mm < 0.05  # remeshing reprojects onto the patch
+
+
+def test_other_spacing(example_draft_state):
+    from splintcad.remesh import remesh
+
+    state, _ = example_draft_state
+    lattice = remesh(state.patch, 10.0, 2.0)
+    assert abs(lattice.edge_lengths.mean() - 10.0) < 1.0
+
+
+def test_user_plane_cuts_and_bad_planes_raise(example_draft_state):
+    state, _ = example_draft_state
+    axis = state.axis
+    mid = axis.point(axis.t_distal + 0.5 * axis.length_mm)
+    slanted = (tuple(mid), tuple(axis.direction + 0.3 * axis.u))
+    patch, rep = trim(state.offset, axis, state.profile, DesignParams(planes=(slanted,)))
+    assert rep.boundary_loops == 2 and patch.area < 0.75 * state.patch.area
+    # Everything on the far side of a plane facing away from the limb: nothing left.
+    away = (tuple(axis.point(axis.t_distal - 50)), tuple(-axis.direction))
+    with pytest.raises(StageError, match="nothing"):
+        trim(state.offset, axis, state.profile, DesignParams(planes=(away,)))
+    # A lengthwise plane through the axis leaves half a tube, which wraps nothing.
+    half = (tuple(axis.origin), tuple(axis.u))
+    with pytest.raises(StageError, match="wraps around"):
+        trim(state.offset, axis, state.profile, DesignParams(planes=(half,)))
+
+
+def test_same_input_same_draft(wrist_draft_state):
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import draft_lattice
+
+    state, _ = wrist_draft_state
+    again = draft_lattice(state.source, DesignParams())
+    assert np.array_equal(again.vertices, state.draft.vertices)
+    assert np.array_equal(again.faces, state.draft.faces)
