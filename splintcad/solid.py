@@ -644,8 +644,8 @@ def build_solid(
             if abs(vol - mv) > VOLUME_TOLERANCE * mv:
                 raise StageError(f"volume {vol:.1f} mm3 differs from the mesh union's {mv:.1f} mm3 "
                                  f"by {100 * (vol / mv - 1):+.2f} %")
-        except StageError as exc:
-            failures.append(f"{method}: {exc}")
+        except Exception as exc:  # OCCT raises Standard_Failure, workers may die: try the next way
+            failures.append(f"{method}: {type(exc).__name__}: {exc}")
             continue
         part = Part(shape)
         part.label = "splint"
