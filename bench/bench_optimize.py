@@ -29,7 +29,8 @@ def tube_lattice(n_vertices: int, edge_mm: float = 13.0, jitter: float = 0.35, s
 
     A pymeshlab isotropic remesh of an open cylinder (length 3 x diameter) sized
     for the node count, its interior nodes jittered by ``jitter * edge_mm``
-    (seeded: deterministic). No ``surface``: like a draft read from a file, its
+    (seeded: deterministic), less where a triangle would fold over (a real
+    remesh has slivers, not folds). No ``surface``: like a draft read from a file, its
     own (jittered) triangles are the support.
     """
     # ~2 equilateral faces per node; 1.15: pymeshlab's remesh comes out a little coarse.
@@ -50,12 +51,28 @@ def tube_lattice(n_vertices: int, edge_mm: float = 13.0, jitter: float = 0.35, s
     ms.add_mesh(pymeshlab.Mesh(v, f))
     ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(edge_mm), iterations=8)
     m = ms.current_mesh()
-    lv, lf = m.vertex_matrix().copy(), m.face_matrix()
-    interior = np.setdiff1d(np.arange(len(lv)), Lattice(lv.copy(), lf).boundary_vertices)  # (Lattice freezes its array)
+    lv0, lf = m.vertex_matrix().copy(), m.face_matrix()
+    interior = np.setdiff1d(np.arange(len(lv0)), Lattice(lv0, lf).boundary_vertices)
     rng = np.random.default_rng(seed)
-    step = rng.normal(scale=jitter * edge_mm / np.sqrt(3), size=(len(interior), 3))
-    lv[interior] += step
-    lv[:, :2] *= radius / np.linalg.norm(lv[:, :2], axis=1, keepdims=True)  # back onto the cylinder
+    step = np.zeros_like(lv0)
+    step[interior] = rng.normal(scale=jitter * edge_mm / np.sqrt(3), size=(len(interior), 3))
+
+    def jittered(scale: np.ndarray) -> np.ndarray:
+        lv = lv0 + scale[:, None] * step
+        lv[:, :2] *= radius / np.linalg.norm(lv[:, :2], axis=1, keepdims=True)  # back onto the cylinder
+        return lv
+
+    # A real draft has slivers but no folds (a folded support has no meaningful normal):
+    # halve the jitter of the corners of any triangle that would turn inward, until none does.
+    scale = np.ones(len(lv0))
+    for _ in range(20):
+        lv = jittered(scale)
+        p = lv[lf]
+        outward = p.mean(1) * [1.0, 1.0, 0.0]
+        folded = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), outward) <= 0
+        if not folded.any():
+            break
+        scale[np.unique(lf[folded])] *= 0.5
     return Lattice(lv, lf, 2.0)
 
 

@@ -92,6 +92,8 @@ class OptimizeConstants:
         retri_tol: default mode, flip edges when a vertex moved retri_tol * h since the last flips.
         remesh_rounds: default mode, split/collapse rounds before the main run.
         remesh_steps: default mode, relaxation steps after each split/collapse round.
+        rim_gap: an interior node never moves closer to a rim bar ab of its triangle than
+            rim_gap * |ab| (0.15: that triangle keeps q >= ~0.16).
     """
 
     c: float = 0.5
@@ -107,6 +109,7 @@ class OptimizeConstants:
     retri_tol: float = 0.1
     remesh_rounds: int = 6
     remesh_steps: int = 10
+    rim_gap: float = 0.15
 
 
 #: Defaults per mode; keyword constants passed to :func:`optimize` override them.
@@ -341,10 +344,27 @@ class _Constraint:
         self.cache: dict = {}
         self.rim_cache: dict = {}
 
-    def reset(self, loop_of: np.ndarray) -> None:
-        """New vertex set (after a topology change): new rim ties, fresh caches."""
+    def reset(self, loop_of: np.ndarray, old_ids: np.ndarray) -> None:
+        """New vertex set after a topology change: new rim ties, caches carried over.
+
+        ``old_ids[i]`` is the previous index of vertex ``i`` (-1 for a new vertex).
+        Surviving vertices keep their cached support candidates (still exact: a
+        moved vertex is re-queried by the usual drift test), so a split or
+        collapse costs queries for the new vertices only. The small rim cache,
+        indexed by position among rim vertices, is simply rebuilt.
+        """
         self.loop_of = loop_of
-        self.cache = {}
+        c = self.cache
+        if c.get("n") is not None:
+            new_of_old = np.full(c["n"], -1, np.int64)
+            kept = np.flatnonzero(old_ids >= 0)
+            new_of_old[old_ids[kept]] = kept
+            p0 = np.full((len(old_ids), 3), np.inf)
+            p0[kept] = c["p0"][old_ids[kept]]
+            pt = new_of_old[c["pt"]]
+            keep = pt >= 0
+            order = np.argsort(pt[keep], kind="stable")
+            self.cache = {"n": len(old_ids), "p0": p0, "pt": pt[keep][order], "prim": c["prim"][keep][order]}
         self.rim_cache = {}
 
     def project(self, x: np.ndarray):
@@ -387,8 +407,9 @@ class _Constraint:
 
 def _edges(faces: np.ndarray, n: int) -> np.ndarray:
     """Unique sorted undirected edges (k, 2) of ``faces``."""
-    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    key = np.unique(e[:, 0] * n + e[:, 1])
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = np.sort(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+    key = key[np.r_[True, key[1:] != key[:-1]]]  # unique by sort (faster than np.unique's hash here)
     return np.stack([key // n, key % n], 1)
 
 
@@ -410,6 +431,21 @@ def _interior_pairs(faces: np.ndarray, n: int):
     first = np.flatnonzero((ks[:-1] == ks[1:]))
     h1, h2 = order[first], order[first + 1]
     return tail[h1], head[h1], fid[h1], loc[h1], fid[h2], loc[h2]
+
+
+def _rim_apexes(faces: np.ndarray, rim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rim bars and their interior apexes: (a, b, c) per face (a, b, c) whose bar a->b is on the rim.
+
+    The winding puts c on the left of a->b seen from outside, so ``normal x (b - a)``
+    points from the bar into the lattice.
+    """
+    n = len(rim)
+    tail, head, fid, loc, key = _half_edges(faces, n)
+    uk, cnt = np.unique(key, return_counts=True)
+    rim_bar = cnt[np.searchsorted(uk, key)] == 1
+    apex = faces[fid, (loc + 2) % 3]
+    sel = rim_bar & (rim[apex] < 0)
+    return tail[sel], head[sel], apex[sel]
 
 
 def _face_normals(x: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -523,7 +559,7 @@ def _split_long(x, faces, rim, thr, con: _Constraint):
     faces = faces.copy()
     faces[f] = np.stack([p, m, r], 1)
     faces = np.concatenate([faces, np.stack([m, q, r], 1)])
-    con.reset(rim)
+    con.reset(rim, np.r_[np.arange(n), np.full(len(keys), -1)])
     x = con.project(x)[0]
     return x, faces, rim, len(keys)
 
@@ -601,7 +637,7 @@ def _collapse_short(x, faces, rim, thr, max_len, con: _Constraint, vnormal):
     alive_v[gone] = False
     renum = np.cumsum(alive_v) - 1
     x, rim, faces = x[alive_v], rim[alive_v], renum[faces]
-    con.reset(rim)
+    con.reset(rim, np.flatnonzero(alive_v))
     x = con.project(x)[0]
     return x, faces, rim, len(keep)
 
@@ -661,7 +697,7 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
     history: list[float] = []
     v = np.zeros_like(x)
 
-    def step(x, v, normal, in_plane, tangent, edges):
+    def step(x, v, normal, in_plane, tangent, edges, ears):
         i, j = edges.T
         d = x[j] - x[i]
         L = np.linalg.norm(d, axis=1)
@@ -681,7 +717,19 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
         on_rim = (rim >= 0)[:, None]
         F = np.where(on_rim, _dot(F, tangent)[:, None] * tangent, F)
         v = (1.0 - k.k_v) * v + k.dt * F / k.m
-        x_new, normal, in_plane, tangent = con.project(x + v * k.dt)
+        x_new, normal_new, in_plane, tangent = con.project(x + v * k.dt)
+        # Interior nodes stay off the rim: a node whose move would bring it closer than
+        # rim_gap * |ab| to a rim bar ab of its triangle keeps its place (it would flatten
+        # that triangle; DistMesh's outward push drives nodes there, and no flip can help).
+        a, b, c = ears
+        if len(c):
+            height_new = _dot(x_new[c] - x_new[a], _unit(np.cross(normal_new[c], x_new[b] - x_new[a])))
+            height_old = _dot(x[c] - x[a], _unit(np.cross(normal[c], x[b] - x[a])))
+            hold = c[(height_new < k.rim_gap * np.linalg.norm(x_new[b] - x_new[a], axis=1))
+                     & (height_new < height_old)]
+            if len(hold):
+                x_new[hold], normal_new[hold], v[hold] = x[hold], normal[hold], 0.0
+        normal = normal_new
         v = np.where((in_plane if faithful else np.ones(n, bool))[:, None],
                      v - _dot(v, normal)[:, None] * normal, v)
         v = np.where(on_rim, _dot(v, tangent)[:, None] * tangent, v)
@@ -693,12 +741,14 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
         v = np.zeros_like(x)
         x, normal, in_plane, tangent = con.project(x)
         edges = _edges(faces, len(x))
+        ears = _rim_apexes(faces, rim)
         x_flip = x.copy()
         for t in range(max_steps):
-            x, v, normal, in_plane, tangent = step(x, v, normal, in_plane, tangent, edges)
+            x, v, normal, in_plane, tangent = step(x, v, normal, in_plane, tangent, edges, ears)
             if not faithful and np.linalg.norm(x - x_flip, axis=1).max() > k.retri_tol * h:
                 faces = _flip_delaunay(x, faces, normal)
                 edges = _edges(faces, len(x))
+                ears = _rim_apexes(faces, rim)
                 x_flip = x.copy()
             # The paper's rule: D(t) against the largest D of the whole run (all phases).
             if stop and t + 1 >= k.min_steps and history[-1] < k.stop_ratio * max(history):
