@@ -33,17 +33,35 @@ The support is ``lattice.support``: the lattice's ``surface`` when it has one,
 else the input's own triangles, frozen at the start; the support's faces never
 change, only the lattice's connectivity does (``default`` mode).
 
-Rim (boundary) vertices slide along the rim: each lattice boundary loop is tied
-to one boundary loop of the support (the nearest), its vertices' force and
-velocity are projected onto that polyline's tangent and their positions moved
-back to the closest point of that polyline, so they never leave it. In
-``default`` mode rim edges are split and collapsed like any other, the new
-vertices put on the same polyline.
+Rim rule. Rim (boundary) vertices slide along the rim: each lattice boundary
+loop is tied to one boundary loop of the support (the nearest), its vertices'
+force and velocity are projected onto that polyline's tangent and their
+positions moved back to the closest point of that polyline, so they never leave
+it; they are not pinned between their neighbours and may redistribute along the
+whole loop. In ``default`` mode rim edges are split and collapsed like any
+other, the new vertices put on the same polyline. Interior vertices, in turn,
+never come closer to a rim bar ``ab`` of their triangle than ``rim_gap * |ab|``
+(a move that would is cancelled): DistMesh's outward push otherwise drives a
+node onto the rim between two rim nodes, a flat triangle no flip can mend.
+
+Known limit (faithful mode, paper's draft): one "ear" triangle (faces[400],
+three consecutive rim vertices on a straight stretch of the thumb-hole rim)
+stays a sliver (q ~ 0.002): with its corners on the rim and connectivity fixed
+it can open only by spreading over the rim's bend at vertex 67, which shears
+shut the neighbouring triangle of the one-triangle-wide strip to the distal rim.
+Variants tried (rim nodes driven by rim bars only, rim-to-rim chords ignored,
+weighted mixes) trade one sliver for the other and cost open area; freeing the
+rim makes the contracting springs shrink the tube. ``default`` mode, which may
+change connectivity, removes the ear.
+
+The support must be a surface that does not fold over itself (as any remesh or
+offset surface): its vertex normals decide what "flipped" means.
 
 Closest points are exact: candidate support triangles come from a cKDTree over
 points sampled on every triangle at most ``s`` apart, and a cached candidate
 set is re-queried only when a distance bound can no longer certify it (see
-:class:`_Primitives`). Everything in a step is vectorised over vertices/edges.
+:class:`_Primitives`); splits and collapses carry the cache over, so only new
+vertices are queried afresh. Everything in a step is vectorised over vertices/edges.
 
 Constants are dimensionless apart from lengths (mm). Defaults (:data:`DEFAULTS`):
 ``k_s = m = 1``, ``k_v = 1`` (the viscous force cancels the velocity each step, so

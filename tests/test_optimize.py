@@ -14,7 +14,9 @@ from splintcad.optimize import DEFAULTS, OptimizeResult, _Primitives, optimize
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 DRAFT = DATA / "wrist_draft_lattice.obj"
+SCAN = DATA / "wrist_scan.obj"
 needs_data = pytest.mark.skipif(not DRAFT.exists(), reason="../shared/data not present")
+needs_scan = pytest.mark.skipif(not SCAN.exists(), reason="../shared/data/wrist_scan.obj not present")
 
 
 def tube(radius: float = 40.0, length: float = 120.0, edge: float = 13.0, jitter: float = 0.3,
@@ -129,9 +131,11 @@ def test_faithful_beats_paper_output(draft, faithful):
 
 @needs_data
 @pytest.mark.xfail(strict=True, reason=(
-    "the draft's worst triangle (faces[400]) has its three corners consecutive on the thumb-hole rim "
-    "(vertex 54 has degree 2); with rims kept on the rim and connectivity unchanged it cannot "
-    "open (q <= ~0.05); the paper's 0.18 needs rim vertices to leave the rim"))
+    "faces[400] is an ear: corners 156, 54, 67 consecutive on the thumb-hole rim, which is straight "
+    "there; it opens only if its corners spread over the rim's 55 deg bend at 67, and vertex 67 also "
+    "holds faces[62], a triangle of the one-triangle-wide strip between the thumb hole and the distal "
+    "rim, which that spreading shears shut. No rim-sliding rule tried (rim bars only, chords dropped, "
+    "weighted) gets both faces >= 0.18 with connectivity fixed; rims leaving the rim collapse the tube"))
 def test_faithful_q_min_paper_target(faithful):
     assert measure(faithful.lattice).q_min >= 0.18
 
@@ -229,3 +233,32 @@ def test_api_errors(synthetic):
     with pytest.raises(TypeError):
         optimize(synthetic, k_spring=2.0)
     assert DEFAULTS["faithful"].c == 0.5 and DEFAULTS["faithful"].stop_ratio == 0.05
+
+
+# --------------------------------------------------------------------------- the pipeline's drafts
+
+
+def check_pipeline_targets(draft: Lattice) -> None:
+    res = optimize(draft, "default")
+    m = measure(res.lattice)
+    assert res.converged
+    assert m.closed_holes == 0 and m.q_min >= 0.5 and m.edge_length_cv <= 0.12, m.summary()
+    check_valid(draft, res)
+
+
+@pytest.fixture(scope="module")
+def example_draft() -> Lattice:
+    from splintcad.pipeline import draft_lattice
+
+    return draft_lattice("example")  # ~15 s: built once for this module
+
+
+def test_pipeline_example_targets(example_draft):
+    check_pipeline_targets(example_draft)
+
+
+@needs_scan
+def test_pipeline_wrist_scan_targets():
+    from splintcad.pipeline import draft_lattice
+
+    check_pipeline_targets(draft_lattice(SCAN))
