@@ -51,7 +51,10 @@ class BuildState:
     patch: trimesh.Trimesh | None = None
     draft: Lattice | None = None
     lattice: Lattice | None = None
+    solid: Any = None  # splintcad.solid.SolidResult
     extra: dict[str, Any] = field(default_factory=dict)  # results of plugged-in stages
+    # Files to write once every stage has succeeded: name -> writer(path).
+    pending: dict[str, Callable[[Path], object]] = field(default_factory=dict)
     outputs: dict[str, str] = field(default_factory=dict)
 
 
@@ -101,6 +104,20 @@ def stage_optimize(state: BuildState) -> dict:
             "before": measure(state.draft).as_dict(), "after": measure(state.lattice).as_dict()}
 
 
+def stage_solid(state: BuildState) -> dict:
+    from .export import export_step, export_stl, weight_g
+    from .solid import build_solid
+
+    p = state.params
+    state.solid = result = build_solid(state.lattice, p.bar_radius_mm, p.node_radius)
+    state.pending["splint.stl"] = lambda path: export_stl(result.part, path, p.stl_deflection_mm)
+    state.pending["splint.step"] = lambda path: export_step(result.part, path)
+    return {**result.summary(), "weight_g": round(weight_g(result.volume_mm3, p.density_g_cm3), 2),
+            "summary": (f"{result.solids} valid solid, {result.volume_mm3 / 1000:.1f} cm3, "
+                        f"{weight_g(result.volume_mm3, p.density_g_cm3):.1f} g, "
+                        f"{100 * result.volume_error:+.3f} % vs mesh union")}
+
+
 DRAFT_STAGES: list[Stage] = [
     ("load", stage_load),
     ("axis", stage_axis),
@@ -110,6 +127,7 @@ DRAFT_STAGES: list[Stage] = [
 ]
 STAGES: list[Stage] = DRAFT_STAGES + [
     ("optimize", stage_optimize),
+    ("solid", stage_solid),
 ]
 
 
@@ -139,7 +157,8 @@ def build(source: str | os.PathLike, outdir: str | os.PathLike, params: DesignPa
           progress: Callable[[str], None] | None = print) -> tuple[BuildState, dict]:
     """Run the whole pipeline on a scan file (or ``"example"``) and write ``outdir``.
 
-    Writes ``lattice.obj`` (the final lattice), ``draft_lattice.obj`` and
+    Writes ``lattice.obj`` (the final lattice), ``draft_lattice.obj``, the files
+    stages queued in ``state.pending`` (``splint.step``, ``splint.stl``) and
     ``report.json`` (parameters, inferred units and axis, every stage's facts and
     time). Files are written only after every stage succeeded, each atomically.
     """
@@ -150,6 +169,11 @@ def build(source: str | os.PathLike, outdir: str | os.PathLike, params: DesignPa
     outdir.mkdir(parents=True, exist_ok=True)
     state.outputs["draft_lattice.obj"] = str(write_lattice(state.draft, outdir / "draft_lattice.obj"))
     state.outputs["lattice.obj"] = str(write_lattice(state.lattice, outdir / "lattice.obj"))
+    for name, writer in state.pending.items():
+        start = time.perf_counter()
+        writer(outdir / name)  # each writer goes through io.atomic_path
+        state.outputs[name] = str(outdir / name)
+        report["timings_s"][f"write {name}"] = round(time.perf_counter() - start, 3)
     full = {
         "splintcad": __version__,
         "source": str(source),
