@@ -55,3 +55,16 @@ def test_measure_cli_bad_file(tmp_path, capsys):
     bad.write_text("nothing here\n")
     assert main(["measure", str(bad)]) == 2
     assert str(bad) in capsys.readouterr().err
+
+
+def test_optimize_cli_prints_measures_and_writes_lattice(wrist_draft_path, tmp_path, capsys):
+    out = tmp_path / "optimised.obj"
+    assert main(["optimize", str(wrist_draft_path), "-o", str(out), "--bar-radius", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "before: 259 v" in printed and "closed holes 56" in printed
+    after = measure(read_lattice(out), 2.0)
+    assert after.closed_holes == 0 and after.q_min >= 0.5
+    assert main(["optimize", str(wrist_draft_path), "-o", str(tmp_path / "f.obj"), "--mode", "faithful"]) == 0
+    faithful = measure(read_lattice(tmp_path / "f.obj"), 2.0)
+    assert faithful.vertices == 259 and faithful.faces == 457  # connectivity unchanged
+    assert faithful.closed_holes <= 30
