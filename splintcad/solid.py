@@ -70,6 +70,10 @@ DEFAULT_NODE_RADIUS_FACTOR = 1.25
 MIN_NODE_RADIUS_FACTOR = 1.05
 """Below this the sphere is nearly tangent to its bars; refused."""
 
+BAR_END_TRIM = 0.5
+"""Each bar end stops this fraction of the way from the node centre to where the
+bar's end disk would touch the node sphere (see :func:`_bar_segments`)."""
+
 VOLUME_TOLERANCE = 0.01
 """Largest accepted relative volume difference between a fuse and the mesh union."""
 
@@ -243,6 +247,31 @@ def prepare_bars(
     )
 
 
+def _bar_segments(bars: BarSet, idx_edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start points, unit directions, lengths) of the chosen bars' cylinders.
+
+    A bar does not run from node centre to node centre: each end is pulled back
+    by ``BAR_END_TRIM`` x sqrt(R^2 - r^2) (R the node sphere's radius, r the
+    bar's), which keeps its end disk strictly inside the node sphere (its rim
+    at sqrt(t^2 + r^2) < R), so the union with the spheres is exactly the same
+    solid. Centre-to-centre bars put the end disks of all bars at a node
+    through one point, the node centre; two bars running straight through a
+    node (nearly collinear, common in near-equilateral lattices) then have
+    nearly coincident end disks, and OCCT's fuse of those with a third bar
+    silently lost 30 % of a leaf's volume. Both the B-rep and the mesh check
+    use these segments.
+    """
+    e = bars.edges[idx_edges]
+    p, q = bars.nodes[e[:, 0]], bars.nodes[e[:, 1]]
+    d = q - p
+    full = np.linalg.norm(d, axis=1)
+    d = d / full[:, None]
+    rb = bars.bar_radius[idx_edges]
+    t0 = BAR_END_TRIM * np.sqrt(np.maximum(bars.node_radius[e[:, 0]] ** 2 - rb ** 2, 0.0))
+    t1 = BAR_END_TRIM * np.sqrt(np.maximum(bars.node_radius[e[:, 1]] ** 2 - rb ** 2, 0.0))
+    return p + t0[:, None] * d, d, full - t0 - t1
+
+
 # --------------------------------------------------------------------------
 # mesh union (manifold3d): preview fast path and independent check
 # --------------------------------------------------------------------------
@@ -270,10 +299,8 @@ def _manifolds(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray, segme
     """
     import manifold3d as m3
 
-    a = bars.nodes[bars.edges[idx_edges, 0]]
-    b = bars.nodes[bars.edges[idx_edges, 1]]
-    length = np.linalg.norm(b - a, axis=1)
-    rot = _rotations_z_to((b - a) / length[:, None])
+    a, d, length = _bar_segments(bars, idx_edges)
+    rot = _rotations_z_to(d)
     area_fix = np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
     unit_sphere = m3.Manifold.sphere(1.0, segments)
     sphere_fix = (4.0 / 3.0 * np.pi / unit_sphere.volume()) ** (1.0 / 3.0)
@@ -351,11 +378,8 @@ def _volume(shape: TopoDS_Shape) -> float:
 
 
 def _make_primitives(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray) -> list[TopoDS_Shape]:
-    """OCCT cylinders (node centre to node centre) and spheres; one call each."""
-    a = bars.nodes[bars.edges[idx_edges, 0]]
-    d = bars.nodes[bars.edges[idx_edges, 1]] - a
-    length = np.linalg.norm(d, axis=1)
-    d /= length[:, None]
+    """OCCT cylinders (trimmed ends, see :func:`_bar_segments`) and spheres; one call each."""
+    a, d, length = _bar_segments(bars, idx_edges)
     out = [BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(*p), gp_Dir(*u)), float(bars.bar_radius[k]), float(l)).Shape()
            for p, u, l, k in zip(a.tolist(), d.tolist(), length, idx_edges)]
     out += [BRepPrimAPI_MakeSphere(gp_Pnt(*bars.nodes[j].tolist()), float(bars.node_radius[j])).Shape()
