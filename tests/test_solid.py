@@ -104,3 +104,47 @@ def test_paper_draft_lattice():
     assert res.bars.merged_groups
     from splintcad.export import weight_g
     assert 100 < weight_g(res.volume_mm3) < 125
+
+
+def straight_through_node() -> Lattice:
+    """Four nodes of the built-in example's pipeline lattice (radius 2): bars A-C
+    and C-B run straight through node C (0.25 degrees off collinear), C-D crosses
+    them. With centre-to-centre bars the end disks of A-C and C-B both lie at C,
+    nearly coincident, and OCCT's fuse of the three bars and C's sphere came out
+    345 mm3 instead of 485 mm3 (the example's leaf lost 31 %, every retry failed)."""
+    c = [27.8157, 4.465, -32.1381]
+    a = [16.1933, 0.1512, -27.9217]
+    b = [39.5745, 8.7695, -36.4048]
+    d = [29.4514, 17.6693, -33.9136]
+    return Lattice(np.array([a, c, b, d]), np.array([[0, 1, 3], [1, 2, 3]]))
+
+
+def test_collinear_bars_through_a_node_fuse_whole():
+    from splintcad.solid import _check_against_mesh, _fuse, _make_primitives, VOLUME_TOLERANCE
+
+    bars = prepare_bars(straight_through_node())
+    node_c = int(np.argmin(np.linalg.norm(bars.nodes - [27.8157, 4.465, -32.1381], axis=1)))
+    at_c = np.nonzero((bars.edges == node_c).any(axis=1))[0]
+    assert len(at_c) == 3
+    # The failing leaf's configuration: the three bars at C and C's sphere in one fuse.
+    shape = _fuse(_make_primitives(bars, at_c, np.array([node_c])))
+    vol, mv, solids = _check_against_mesh(shape, bars, at_c, np.array([node_c]), VOLUME_TOLERANCE)
+    assert solids == 1 and vol == pytest.approx(mv, rel=0.01)
+    # The whole lattice in one leaf, first attempt.
+    res = build_solid(bars, leaf_size=16, workers=1)
+    assert res.valid and res.solids == 1 and not res.attempts
+    assert abs(res.volume_error) < 0.01
+
+
+def test_bar_ends_stay_inside_node_spheres():
+    from splintcad.solid import _bar_segments
+
+    lattice = cylinder_patch(4, 3)
+    bars = prepare_bars(lattice, bar_radius_mm=np.linspace(1.8, 2.4, len(lattice.edges)))
+    idx = np.arange(len(bars.edges))
+    p, d, length = _bar_segments(bars, idx)
+    r = bars.bar_radius
+    for end, node in ((p, bars.edges[:, 0]), (p + length[:, None] * d, bars.edges[:, 1])):
+        off = np.linalg.norm(end - bars.nodes[node], axis=1)
+        assert np.all(off > 0.1)  # not at the node centre
+        assert np.all(np.sqrt(off ** 2 + r ** 2) < bars.node_radius[node] - 0.05)  # disk rim inside the sphere
