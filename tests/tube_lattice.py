@@ -15,13 +15,13 @@ from splintcad.lattice import Lattice, Surface
 
 
 def tube(nu: int = 12, nv: int = 5, radius: float = 25.0, offset: float = 2.0,
-         bar_radius: float = 2.0) -> tuple[Lattice, LimbAxis, trimesh.Trimesh]:
+         bar_radius: float = 2.0, phase: float = 0.12) -> tuple[Lattice, LimbAxis, trimesh.Trimesh]:
     """(lattice, axis, skin) of a staggered triangulated tube."""
     step = 2 * np.pi / nu
     h = radius * step * 0.866
     rows = []
     for r in range(nv):
-        a = np.arange(nu) * step + (r % 2) * step / 2
+        a = np.arange(nu) * step + (r % 2) * step / 2 + phase  # phase: no node exactly on the split plane
         rows.append(np.stack([radius * np.cos(a), radius * np.sin(a), np.full(nu, r * h)], 1))
     v = np.vstack(rows)
     faces = []
