@@ -414,6 +414,40 @@ def check_placement(placement: Placement, holder_part_at: Any, skin: trimesh.Tri
     return replace(placement, skin_clearance_mm=clearance, bars_touched=touched, bar_overlap_mm3=overlap), part
 
 
+SLIDE_STEP_MM = 5.0  # how far a refused holder moves towards the middle of its line per retry
+SLIDE_TRIES = 4
+
+
+def check_or_slide(placement: Placement, holder_part_at: Any, skin: trimesh.Trimesh | None,
+                   lattice: Lattice, axis: LimbAxis, plane: SplitPlane,
+                   normal_radius_mm: float) -> tuple[Placement, Any]:
+    """:func:`check_placement`, and if the skin refuses the holder, slide it
+    ``SLIDE_STEP_MM`` at a time (up to ``SLIDE_TRIES`` times) towards the middle
+    of its split line and try again.
+
+    Holders nearest the rims are the ones refused: where the hand flares the
+    surface is curved along the axis and a flat block's end reaches into the
+    skin (6.9 mm on the real wrist, 27 mm from the distal cut).
+    """
+    from dataclasses import replace
+
+    surface = lattice.support.mesh
+    line = next(ln for ln in split_lines(surface, axis, plane) if ln.side == placement.side)
+    towards_middle = np.sign(0.5 * sum(line.t_range) - placement.t_mm)
+    current = placement
+    for attempt in range(SLIDE_TRIES + 1):
+        try:
+            return check_placement(current, holder_part_at, skin, lattice)
+        except StageError:
+            if attempt == SLIDE_TRIES or towards_middle == 0:
+                raise
+        t = placement.t_mm + (attempt + 1) * SLIDE_STEP_MM * towards_middle
+        origin, x, z = frame_at(surface, axis, plane, line, float(t), normal_radius_mm)
+        current = replace(placement, origin=origin, x_axis=x, z_axis=z, t_mm=float(t),
+                          t_from_distal_mm=float(t - axis.t_distal))
+    raise AssertionError("unreachable")
+
+
 # --------------------------------------------------------------------------- small helpers
 
 

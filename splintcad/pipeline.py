@@ -118,6 +118,23 @@ def stage_solid(state: BuildState) -> dict:
                         f"{100 * result.volume_error:+.3f} % vs mesh union")}
 
 
+def stage_splint(state: BuildState) -> dict:
+    """Holders placed on the split plane, splint split into ``top`` and ``bottom``.
+
+    Replaces the single-part ``splint.step``/``splint.stl`` queued by the solid
+    stage with the two-part assembly ``splint.step`` and ``top.stl``/``bottom.stl``.
+    """
+    from .splint import make_splint, splint_summary
+
+    splint = make_splint(state.lattice, state.axis, state.scan, state.params, solid=state.solid)
+    state.extra["splint"] = splint
+    state.pending.pop("splint.stl", None)
+    state.pending["splint.step"] = splint.export_step
+    for part in splint.parts:
+        state.pending[f"{part.label}.stl"] = lambda path, name=part.label: splint.export_stl(name, path)
+    return {**splint.report, "summary": splint_summary(splint)}
+
+
 DRAFT_STAGES: list[Stage] = [
     ("load", stage_load),
     ("axis", stage_axis),
@@ -128,6 +145,7 @@ DRAFT_STAGES: list[Stage] = [
 STAGES: list[Stage] = DRAFT_STAGES + [
     ("optimize", stage_optimize),
     ("solid", stage_solid),
+    ("splint", stage_splint),
 ]
 
 

@@ -34,7 +34,7 @@ import trimesh
 from .axis import LimbAxis
 from .errors import StageError
 from .export import export_step, export_stl, weight_g
-from .holders import Placement, SplitPlane, check_placement, place_holders, split_plane
+from .holders import Placement, SplitPlane, check_or_slide, place_holders, split_plane
 from .lattice import Lattice
 from .params import DesignParams
 from .split import COAXIAL_TOL_MM, coaxiality, common_volume, fuse_holders, hole_radii, is_valid, solids_of, split, \
@@ -103,10 +103,16 @@ class Splint:
         :mod:`splintcad.export`. ``deflection_mm`` defaults to
         ``params.stl_deflection_mm``. Returns ``{file name: path}``.
         """
+        outdir = Path(outdir)
+        out = {"splint.step": self.export_step(outdir / "splint.step")}
+        for p in self.parts:
+            out[f"{p.label}.stl"] = self.export_stl(p.label, outdir / f"{p.label}.stl", deflection_mm)
+        return out
+
+    def export_step(self, path: str | os.PathLike) -> Path:
+        """Write the STEP assembly of ``top`` and ``bottom`` (mm) atomically."""
         import build123d as bd
 
-        outdir = Path(outdir)
-        deflection = self.params.stl_deflection_mm if deflection_mm is None else deflection_mm
         # Fresh wrappers (same geometry): the STEP writer re-parents what it is
         # given into an assembly Compound, which must not change self.parts.
         copies = {}
@@ -114,10 +120,12 @@ class Splint:
             c = bd.Part(p.wrapped)
             c.label = p.label
             copies[p.label] = c
-        out = {"splint.step": export_step(copies, outdir / "splint.step")}
-        for p in self.parts:
-            out[f"{p.label}.stl"] = export_stl(p, outdir / f"{p.label}.stl", deflection)
-        return out
+        return export_step(copies, path)
+
+    def export_stl(self, name: str, path: str | os.PathLike, deflection_mm: float | None = None) -> Path:
+        """Write one part's STL (absolute deflection, checked watertight) atomically."""
+        deflection = self.params.stl_deflection_mm if deflection_mm is None else deflection_mm
+        return export_stl(self.part(name), path, deflection)
 
 
 # --------------------------------------------------------------------------- building
@@ -200,7 +208,8 @@ def make_splint(
 
     placements, placed = [], []
     for p in raw:
-        p, _ = check_placement(p, lambda q: place(template_for(q), q.origin, q.x_axis, q.z_axis).part, skin, lattice)
+        p, _ = check_or_slide(p, lambda q: place(template_for(q), q.origin, q.x_axis, q.z_axis).part, skin,
+                              lattice, axis, plane, 0.5 * length)
         placements.append(p)
         placed.append(place(template_for(p), p.origin, p.x_axis, p.z_axis))
     times["place"] = time.perf_counter() - t

@@ -30,16 +30,25 @@ def test_build_writes_lattice_and_report(example_build, capsys):
         assert stage in report["stages"]
     opt = report["stages"]["optimize"]
     assert opt["before"]["closed_holes"] >= opt["after"]["closed_holes"] == 0
-    assert set(report["outputs"]) >= {"lattice.obj", "report.json", "draft_lattice.obj"}
+    assert set(report["outputs"]) >= {"lattice.obj", "report.json", "draft_lattice.obj",
+                                      "splint.step", "top.stl", "bottom.stl"}
+    for name in report["outputs"]:
+        assert (out / name).stat().st_size > 0
+    solid = report["stages"]["solid"]
+    assert solid["valid"] and solid["solids"] == 1 and abs(solid["volume_difference_percent"]) < 1
+    parts = report["stages"]["splint"]
+    assert {"top", "bottom"} <= set(parts["parts"])
+    assert not any(out.glob(".*"))  # no temporary files left behind
 
 
 def test_build_with_config_and_overrides(tmp_path, capsys):
     config = tmp_path / "design.toml"
-    config.write_text("[design]\nspacing_mm = 16.0\noptimizer = 'off'\nbar_radius_mm = 1.5\n")
+    # Coarse struts keep this second full build (B-rep included) short.
+    config.write_text("[design]\nspacing_mm = 22.0\noptimizer = 'off'\nbar_radius_mm = 1.5\n")
     out = tmp_path / "out"
     assert main(["build", "--example", "-o", str(out), "--config", str(config), "--bar-radius", "2.5"]) == 0
     report = json.loads((out / "report.json").read_text())
-    assert report["parameters"]["spacing_mm"] == 16.0
+    assert report["parameters"]["spacing_mm"] == 22.0
     assert report["parameters"]["bar_radius_mm"] == 2.5  # the command line wins over the file
     assert report["stages"]["optimize"] == {"mode": "off"}
     printed = capsys.readouterr().out
@@ -75,9 +84,13 @@ def test_example_command_writes_a_scan(tmp_path, capsys):
     assert rep.watertight and 180 < max(mesh.extents) < 240
 
 
-@pytest.mark.slow
-def test_build_is_deterministic(example_build, tmp_path):
-    again = tmp_path / "again"
-    assert main(["build", "--example", "-o", str(again)]) == 0
-    for name in ("lattice.obj", "draft_lattice.obj"):
-        assert (again / name).read_bytes() == (example_build / name).read_bytes()
+def test_lattice_is_deterministic(example_build, tmp_path):
+    """Same input and parameters, same lattice (the stages up to the optimiser, rerun)."""
+    from splintcad.lattice import write_lattice
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import EXAMPLE, STAGES, BuildState, run_stages
+
+    upto_optimize = STAGES[: [name for name, _ in STAGES].index("optimize") + 1]
+    state, _ = run_stages(BuildState(EXAMPLE, DesignParams()), upto_optimize, progress=None)
+    write_lattice(state.lattice, tmp_path / "lattice.obj")
+    assert (tmp_path / "lattice.obj").read_bytes() == (example_build / "lattice.obj").read_bytes()
