@@ -382,9 +382,56 @@ def _make_primitives(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray)
     a, d, length = _bar_segments(bars, idx_edges)
     out = [BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(*p), gp_Dir(*u)), float(bars.bar_radius[k]), float(l)).Shape()
            for p, u, l, k in zip(a.tolist(), d.tolist(), length, idx_edges)]
-    out += [BRepPrimAPI_MakeSphere(gp_Pnt(*bars.nodes[j].tolist()), float(bars.node_radius[j])).Shape()
+    frames = _sphere_frames(bars)
+    out += [BRepPrimAPI_MakeSphere(gp_Ax2(gp_Pnt(*bars.nodes[j].tolist()), gp_Dir(*frames[j, 0].tolist()),
+                                          gp_Dir(*frames[j, 1].tolist())), float(bars.node_radius[j])).Shape()
             for j in idx_nodes]
     return out
+
+
+def _fibonacci_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the upper half sphere (fixed, deterministic)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - i / n  # (0, 1]: a pole axis is a line, so half the sphere suffices
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    rho = np.sqrt(1.0 - z * z)
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], 1)
+
+
+def _sphere_frames(bars: BarSet) -> np.ndarray:
+    """(n, 2, 3) pole axis and seam direction of every node sphere, away from its bars.
+
+    OCCT's sphere has poles on its axis and a seam half-plane (spanned by the
+    axis and the X direction). With the default frame (+z, +x) a bar of the
+    wrist draft lattice whose intersection circle with its node sphere fell
+    near the seam did not fuse with it at all (two solids). The pole axis is
+    the candidate direction farthest from every bar line at the node; the
+    seam's azimuth is the one farthest from every bar's azimuth (both ways).
+    """
+    n = len(bars.nodes)
+    d = bars.nodes[bars.edges[:, 1]] - bars.nodes[bars.edges[:, 0]]
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    cand = _fibonacci_directions(256)
+    az = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
+    frames = np.zeros((n, 2, 3))
+    inc: list[list[int]] = [[] for _ in range(n)]
+    for k, (i, j) in enumerate(bars.edges.tolist()):
+        inc[i].append(k)
+        inc[j].append(k)
+    for v in range(n):
+        u = d[inc[v]]
+        z = cand[int(np.argmin(np.abs(cand @ u.T).max(axis=1)))]
+        # An in-plane basis, then the seam azimuth farthest from the bars' azimuths.
+        a = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        a /= np.linalg.norm(a)
+        b = np.cross(z, a)
+        psi = np.arctan2(u @ b, u @ a)
+        psi = np.concatenate([psi, psi + np.pi])
+        gap = np.abs((az[:, None] - psi[None, :] + np.pi) % (2 * np.pi) - np.pi).min(axis=1)
+        phi = az[int(np.argmax(gap))]
+        frames[v, 0] = z
+        frames[v, 1] = np.cos(phi) * a + np.sin(phi) * b
+    return frames
 
 
 def _fuse(shapes: Sequence[TopoDS_Shape], fuzzy: float = 0.0, parallel: bool = False) -> TopoDS_Shape:
