@@ -148,3 +148,17 @@ def test_bar_ends_stay_inside_node_spheres():
         off = np.linalg.norm(end - bars.nodes[node], axis=1)
         assert np.all(off > 0.1)  # not at the node centre
         assert np.all(np.sqrt(off ** 2 + r ** 2) < bars.node_radius[node] - 0.05)  # disk rim inside the sphere
+
+
+def test_bar_fuses_with_its_sphere_whatever_the_seam():
+    """A short bar of the wrist draft lattice and its end node's sphere: with
+    OCCT's default sphere frame (pole +z, seam towards +x) the trimmed bar did
+    not fuse with the sphere at all (two solids, 111 mm3 instead of 101)."""
+    from splintcad.solid import BarSet, _check_against_mesh, _fuse, _make_primitives, VOLUME_TOLERANCE
+
+    p = [-77.56645203, -28.59286499, 45.76350021]
+    q = [-73.31567383, -30.08810425, 42.35659027]
+    bars = BarSet(np.array([p, q]), np.array([[0, 1]]), np.array([2.0]), np.array([2.5, 2.5]), ((0,), (1,)))
+    shape = _fuse(_make_primitives(bars, np.array([0]), np.array([1])))
+    vol, mv, solids = _check_against_mesh(shape, bars, np.array([0]), np.array([1]), VOLUME_TOLERANCE)
+    assert solids == 1 and vol == pytest.approx(mv, rel=0.01)
