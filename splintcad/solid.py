@@ -24,6 +24,11 @@ from the node centre, keeps the bar's end disk inside the sphere, and sits in
 the middle of the 1.1-1.5 x range that fused valid; 1.15 x fused "valid" but
 3 % short of the mesh union in the issue's measurement, too close to tangency.
 Larger spheres add material and close small holes, so we stay at 1.25 x.
+Each bar's ends stop inside its node spheres, short of the centres
+(:func:`_bar_segments`), and each sphere's poles and seam point away from its
+bars (:func:`_sphere_frames`); the union is the same, but OCCT no longer meets
+coincident end disks of bars running straight through a node, nor a bar's
+intersection circle lying along a sphere's seam.
 Ratios below 1.05 are refused (:class:`ValueError`).
 
 Lattice clean-up (:func:`prepare_bars`): nodes closer than ``merge_tol_mm`` and
