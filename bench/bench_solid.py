@@ -21,6 +21,7 @@ import numpy as np
 
 from splintcad.lattice import Lattice, read_lattice
 from splintcad.solid import build_solid, mesh_union, prepare_bars
+from splintcad.synthetic import cylinder_lattice
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -28,19 +29,7 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 def patch(n_edges: int, spacing: float = 13.0) -> Lattice:
     """A staggered triangle grid on a half cylinder with about ``n_edges`` edges."""
     n = max(3, int(round(np.sqrt(n_edges / 3.0))))
-    nu, nv = n + 1, n
-    radius = nu * spacing / np.pi
-    u = np.arange(nu) * spacing / radius
-    z = np.arange(nv) * spacing * 0.866
-    uu, zz = np.meshgrid(u, z)
-    uu = uu + (np.arange(nv)[:, None] % 2) * 0.5 * spacing / radius
-    v = np.stack([radius * np.cos(uu), radius * np.sin(uu), zz], -1).reshape(-1, 3)
-    a = (np.arange(nv - 1)[:, None] * nu + np.arange(nu - 1)[None, :]).ravel()
-    even = np.repeat(np.arange(nv - 1) % 2 == 0, nu - 1)
-    b, c, d = a + 1, a + nu, a + nu + 1
-    f1 = np.where(even[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
-    f2 = np.where(even[:, None], np.stack([b, d, c], 1), np.stack([a, d, c], 1))
-    return Lattice(v, np.vstack([f1, f2]))
+    return cylinder_lattice(n + 1, n, spacing, (n + 1) * spacing / np.pi)
 
 
 def lattice_for(size: int) -> tuple[str, Lattice]:

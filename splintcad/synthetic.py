@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from .lattice import Lattice
+
 # The limb axis is rotated 20 degrees about z, then 15 degrees about y.
 TILT = trimesh.transformations.concatenate_matrices(
     trimesh.transformations.rotation_matrix(np.radians(15), [0, 1, 0]),
@@ -99,3 +101,22 @@ def _cap_rings(ring: np.ndarray, phi: np.ndarray, depth_mm: float) -> np.ndarray
     scaled = centre + (ring - centre)[None] * np.cos(phi)[:, None, None]
     scaled[..., 0] = ring[None, :, 0] + depth_mm * np.sin(phi)[:, None]
     return scaled
+
+
+def cylinder_lattice(nu: int = 5, nv: int = 4, spacing_mm: float = 13.0, radius_mm: float = 40.0) -> Lattice:
+    """A small test lattice: a triangulated patch of a cylinder about the z axis.
+
+    ``nv`` staggered rows of ``nu`` nodes, edges about ``spacing_mm`` long, on a
+    cylinder of ``radius_mm``. Used by tests and benchmarks of the later stages.
+    """
+    u = np.arange(nu) * spacing_mm / radius_mm
+    z = np.arange(nv) * spacing_mm * 0.866
+    uu, zz = np.meshgrid(u, z)
+    uu = uu + (np.arange(nv)[:, None] % 2) * 0.5 * spacing_mm / radius_mm
+    v = np.stack([radius_mm * np.cos(uu), radius_mm * np.sin(uu), zz], -1).reshape(-1, 3)
+    a = (np.arange(nv - 1)[:, None] * nu + np.arange(nu - 1)[None, :]).ravel()
+    even = np.repeat(np.arange(nv - 1) % 2 == 0, nu - 1)
+    b, c, d = a + 1, a + nu, a + nu + 1
+    f1 = np.where(even[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
+    f2 = np.where(even[:, None], np.stack([b, d, c], 1), np.stack([a, d, c], 1))
+    return Lattice(v, np.vstack([f1, f2]))

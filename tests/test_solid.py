@@ -7,23 +7,14 @@ import pytest
 
 from splintcad.lattice import Lattice, read_lattice
 from splintcad.solid import DEFAULT_NODE_RADIUS_FACTOR, build_solid, mesh_union, prepare_bars
+from splintcad.synthetic import cylinder_lattice
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def cylinder_patch(nu: int = 5, nv: int = 4, spacing: float = 13.0, radius: float = 40.0) -> Lattice:
     """A triangulated patch of a cylinder (staggered rows), edges about ``spacing`` mm."""
-    u = np.arange(nu) * spacing / radius
-    z = np.arange(nv) * spacing * 0.866
-    uu, zz = np.meshgrid(u, z)
-    uu = uu + (np.arange(nv)[:, None] % 2) * 0.5 * spacing / radius
-    v = np.stack([radius * np.cos(uu), radius * np.sin(uu), zz], -1).reshape(-1, 3)
-    a = (np.arange(nv - 1)[:, None] * nu + np.arange(nu - 1)[None, :]).ravel()
-    even = np.repeat(np.arange(nv - 1) % 2 == 0, nu - 1)
-    b, c, d = a + 1, a + nu, a + nu + 1
-    f1 = np.where(even[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
-    f2 = np.where(even[:, None], np.stack([b, d, c], 1), np.stack([a, d, c], 1))
-    return Lattice(v, np.vstack([f1, f2]))
+    return cylinder_lattice(nu, nv, spacing, radius)
 
 
 @pytest.fixture(scope="module")

@@ -16,11 +16,6 @@ from splintcad.trim import trim
 OFFSET_TOLERANCE_MM = 0.5
 
 
-def _states(request):
-    return [request.getfixturevalue("example_draft_state")] + (
-        [request.getfixturevalue("wrist_draft_state")] if request.node.get_closest_marker("wrist") else [])
-
-
 @pytest.fixture(params=["example", "wrist"])
 def draft_state(request):
     name = "example_draft_state" if request.param == "example" else "wrist_draft_state"
