@@ -25,10 +25,12 @@ the middle of the 1.1-1.5 x range that fused valid; 1.15 x fused "valid" but
 3 % short of the mesh union in the issue's measurement, too close to tangency.
 Larger spheres add material and close small holes, so we stay at 1.25 x.
 Each bar's ends stop inside its node spheres, short of the centres
-(:func:`_bar_segments`), and each sphere's poles and seam point away from its
-bars (:func:`_sphere_frames`); the union is the same, but OCCT no longer meets
+(:func:`_bar_segments`), and each sphere has one pole inside a bar's hole, the
+other pole and the seam away from the bars' intersection circles
+(:func:`_sphere_frames`); the union is the same, but OCCT no longer meets
 coincident end disks of bars running straight through a node, nor a bar's
-intersection circle lying along a sphere's seam.
+intersection circle lying along a sphere's seam, and the STEP file reads back
+with the same volume.
 Ratios below 1.05 are refused (:class:`ValueError`).
 
 Lattice clean-up (:func:`prepare_bars`): nodes closer than ``merge_tol_mm`` and
@@ -394,29 +396,30 @@ def _make_primitives(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray)
     return out
 
 
-def _fibonacci_directions(n: int) -> np.ndarray:
-    """(n, 3) unit vectors spread evenly over the upper half sphere (fixed, deterministic)."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - i / n  # (0, 1]: a pole axis is a line, so half the sphere suffices
-    phi = i * np.pi * (3.0 - np.sqrt(5.0))
-    rho = np.sqrt(1.0 - z * z)
-    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], 1)
-
-
 def _sphere_frames(bars: BarSet) -> np.ndarray:
-    """(n, 2, 3) pole axis and seam direction of every node sphere, away from its bars.
+    """(n, 2, 3) pole axis and seam direction of every node sphere.
 
     OCCT's sphere has poles on its axis and a seam half-plane (spanned by the
-    axis and the X direction). With the default frame (+z, +x) a bar of the
-    wrist draft lattice whose intersection circle with its node sphere fell
-    near the seam did not fuse with it at all (two solids). The pole axis is
-    the candidate direction farthest from every bar line at the node; the
-    seam's azimuth is the one farthest from every bar's azimuth (both ways).
+    axis and the X direction). Two constraints:
+
+    * fuse: with the default frame (+z, +x) a bar of the wrist draft lattice
+      whose intersection circle with its node sphere fell near the seam did
+      not fuse with it at all (two solids); a pole axis along the bar
+      nearest the direction farthest from all bars (blind to where the
+      opposite pole falls) broke the wrist draft into 13 solids;
+    * STEP: with the pole axis farthest from every bar (the previous rule)
+      the STEP reader rebuilt three sphere faces of a 17-node lattice with the
+      wrong region (-8 % volume on reading back; the default frame read back
+      exactly). The mechanism is not pinned down; the rule below reads back
+      exactly on the test lattices and the wrist draft.
+
+    So one pole is the outward direction of a bar at the node, deep inside
+    that bar's hole in the sphere; of the bars, the one whose opposite pole
+    lies farthest (in angle) from every bar's intersection circle (angular
+    radius asin(r / R) around the bar) is taken. The seam's azimuth is the one
+    farthest from the other bars' azimuths (both ways).
     """
     n = len(bars.nodes)
-    d = bars.nodes[bars.edges[:, 1]] - bars.nodes[bars.edges[:, 0]]
-    d /= np.linalg.norm(d, axis=1)[:, None]
-    cand = _fibonacci_directions(256)
     az = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
     frames = np.zeros((n, 2, 3))
     inc: list[list[int]] = [[] for _ in range(n)]
@@ -424,16 +427,26 @@ def _sphere_frames(bars: BarSet) -> np.ndarray:
         inc[i].append(k)
         inc[j].append(k)
     for v in range(n):
-        u = d[inc[v]]
-        z = cand[int(np.argmin(np.abs(cand @ u.T).max(axis=1)))]
-        # An in-plane basis, then the seam azimuth farthest from the bars' azimuths.
+        ks = np.asarray(inc[v])
+        other = np.where(bars.edges[ks, 0] == v, bars.edges[ks, 1], bars.edges[ks, 0])
+        u = bars.nodes[other] - bars.nodes[v]
+        u /= np.linalg.norm(u, axis=1)[:, None]  # outward bar directions
+        alpha = np.arcsin(np.clip(bars.bar_radius[ks] / bars.node_radius[v], 0.0, 1.0))
+        # clearance[i]: angle from the pole -u[i] to the nearest intersection circle.
+        clearance = np.abs(np.arccos(np.clip(-u @ u.T, -1.0, 1.0)) - alpha[None, :]).min(axis=1)
+        z = u[int(np.argmax(clearance))]
+        # An in-plane basis, then the seam azimuth farthest from the bars' azimuths
+        # (bars along the pole axis have none).
         a = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
         a /= np.linalg.norm(a)
         b = np.cross(z, a)
-        psi = np.arctan2(u @ b, u @ a)
-        psi = np.concatenate([psi, psi + np.pi])
-        gap = np.abs((az[:, None] - psi[None, :] + np.pi) % (2 * np.pi) - np.pi).min(axis=1)
-        phi = az[int(np.argmax(gap))]
+        side = u[np.abs(u @ z) < 0.999]
+        phi = 0.0
+        if len(side):
+            psi = np.arctan2(side @ b, side @ a)
+            psi = np.concatenate([psi, psi + np.pi])
+            gap = np.abs((az[:, None] - psi[None, :] + np.pi) % (2 * np.pi) - np.pi).min(axis=1)
+            phi = az[int(np.argmax(gap))]
         frames[v, 0] = z
         frames[v, 1] = np.cos(phi) * a + np.sin(phi) * b
     return frames
