@@ -32,6 +32,29 @@ def test_step_is_mm_and_named(part, tmp_path):
     assert import_step(path).volume == pytest.approx(part.volume, rel=1e-4)
 
 
+def test_step_reads_back_same_volume(tmp_path):
+    """The node spheres' frames decide whether STEP reads back right: with the
+    pole axis farthest from the bars three sphere faces of this lattice came
+    back with the wrong region (3245.7 -> 2983.9 mm3)."""
+    from build123d import import_step
+    for nu, nv in ((4, 3), (5, 4)):
+        part = build_solid(cylinder_patch(nu, nv), workers=1).part
+        back = import_step(export_step(part, tmp_path / f"s{nu}{nv}.step"))
+        assert back.volume == pytest.approx(part.volume, rel=1e-6)
+        assert len(back.faces()) == len(part.faces())
+
+
+def test_step_of_split_halves_reads_back(part, tmp_path):
+    """Halves cut by a plane (like the split stage's top and bottom) as one assembly."""
+    from build123d import Keep, Plane, import_step
+    centre = part.center()
+    top = part.split(Plane.XY.offset(centre.Z), keep=Keep.TOP)
+    bottom = part.split(Plane.XY.offset(centre.Z), keep=Keep.BOTTOM)
+    assert top.volume + bottom.volume == pytest.approx(part.volume, rel=1e-6)
+    back = import_step(export_step({"top": top, "bottom": bottom}, tmp_path / "halves.step"))
+    assert back.volume == pytest.approx(part.volume, rel=1e-6)
+
+
 def test_step_assembly_keeps_part_names(part, tmp_path):
     top = part.moved(part.location)
     bottom = part.translate((0, 0, 100))
