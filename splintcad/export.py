@@ -16,11 +16,14 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import numpy as np
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
-from OCP.StlAPI import StlAPI_Writer
 
 from .errors import StageError
 from .io import atomic_path
+
+SEAM_JOIN_MM = 1e-6  # nodes this close on a seam or at a B-rep vertex are one point
+CRACK_MAX_EDGES = 40  # boundary loops up to this size may be T-junction cracks
 
 PLA_DENSITY_G_CM3 = 1.24
 
@@ -87,9 +90,180 @@ def _mesh_absolute(shape, deflection_mm: float, angular_deflection_deg: float) -
         raise StageError("BRepMesh_IncrementalMesh failed")
 
 
+def brep_mesh(shape) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices mm, triangles) of a meshed B-rep, stitched by its topology.
+
+    Each face's triangulation is joined to its neighbours through the nodes
+    they share on every B-rep edge (``Poly_PolygonOnTriangulation``), seam
+    edges join a face to itself, and the nodes of a degenerate (pole) edge
+    become one vertex. Nothing is merged by position, so two surfaces that
+    merely touch stay separate and a watertight result means the B-rep's own
+    shell is closed. Call :func:`_mesh_absolute` first. The loops run per face
+    and per edge (OCCT hands out one node at a time), not in a hot path.
+    """
+    from OCP.BRep import BRep_Tool
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_REVERSED
+    from OCP.TopExp import TopExp, TopExp_Explorer
+    from OCP.TopLoc import TopLoc_Location
+    from OCP.TopoDS import TopoDS
+    from OCP.TopTools import TopTools_IndexedMapOfShape
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    edge_ids = TopTools_IndexedMapOfShape()
+    TopExp.MapShapes_s(shape, TopAbs_EDGE, edge_ids)
+    edge_nodes: dict[int, np.ndarray] = {}  # edge index -> global vertex ids along it
+    points: list[np.ndarray] = []
+    triangles: list[np.ndarray] = []
+    n_global = 0
+    corners: list[np.ndarray] = []  # global ids at the ends of edge polygons (B-rep vertices)
+    faces = TopExp_Explorer(shape, TopAbs_FACE)
+    while faces.More():
+        face = TopoDS.Face_s(faces.Current())
+        faces.Next()
+        loc = TopLoc_Location()
+        tri = BRep_Tool.Triangulation_s(face, loc)
+        if tri is None:
+            raise StageError("a face has no triangulation: mesh the shape first")
+        trsf = loc.Transformation()
+        xyz = np.array([tri.Node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)])
+        local_to_global = np.full(len(xyz), -1, dtype=np.int64)
+        seam_nodes: list[np.ndarray] = []
+        edges = TopExp_Explorer(face, TopAbs_EDGE)
+        while edges.More():
+            edge = TopoDS.Edge_s(edges.Current())
+            edges.Next()
+            poly = BRep_Tool.PolygonOnTriangulation_s(edge, tri, loc)
+            if poly is None:
+                raise StageError("an edge has no polygon on its face's triangulation")
+            local = np.array([poly.Node(i) for i in range(1, poly.NbNodes() + 1)]) - 1
+            key = edge_ids.FindIndex(edge)
+            if BRep_Tool.Degenerated_s(edge):
+                ids = edge_nodes.setdefault(key, np.full(len(local), -1))
+                if ids[0] < 0:
+                    ids[:] = n_global
+                    points.append(xyz[local[:1]])
+                    n_global += 1
+                    edge_nodes[key] = ids
+            elif key in edge_nodes and len(edge_nodes[key]) == len(local):
+                ids = edge_nodes[key]
+            else:
+                known = local_to_global[local]  # a node may already be on another edge (a corner)
+                new = known < 0
+                known[new] = np.arange(n_global, n_global + new.sum())
+                points.append(xyz[local[new]])
+                n_global += int(new.sum())
+                ids = edge_nodes[key] = known
+            local_to_global[local] = ids
+            corners.append(ids[[0, -1]])
+            if BRep_Tool.IsClosed_s(edge, face):
+                seam_nodes.append(local)
+        # A seam edge bounds its face twice; OCCT gives one of its two polygons
+        # here, so the nodes of the other side are still unmapped: they sit at
+        # the same points as the mapped side (to round-off), join them.
+        if seam_nodes:
+            mapped = np.flatnonzero(np.isin(np.arange(len(xyz)), np.concatenate(seam_nodes)))
+            loose = np.flatnonzero(local_to_global < 0)
+            if len(loose) and len(mapped):
+                dist, nearest = cKDTree(xyz[mapped]).query(xyz[loose])
+                on_seam = dist < SEAM_JOIN_MM
+                local_to_global[loose[on_seam]] = local_to_global[mapped[nearest[on_seam]]]
+        inner = local_to_global < 0
+        local_to_global[inner] = np.arange(n_global, n_global + inner.sum())
+        points.append(xyz[inner])
+        n_global += int(inner.sum())
+        tris = np.array([tri.Triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)]) - 1
+        if face.Orientation() == TopAbs_REVERSED:
+            tris = tris[:, ::-1]
+        triangles.append(local_to_global[tris])
+    vertices = np.vstack(points) if points else np.zeros((0, 3))
+    faces_out = np.vstack(triangles) if triangles else np.zeros((0, 3), dtype=np.int64)
+    # Edges reached from different faces get their own ids, so one B-rep vertex
+    # (where edges meet) can have several: join polygon ends at the same point.
+    ends = np.unique(np.concatenate(corners)) if corners else np.zeros(0, dtype=np.int64)
+    pairs = cKDTree(vertices[ends]).query_pairs(SEAM_JOIN_MM, output_type="ndarray")
+    if len(pairs):
+        graph = coo_matrix((np.ones(len(pairs)), (ends[pairs[:, 0]], ends[pairs[:, 1]])),
+                           shape=(len(vertices), len(vertices)))
+        _, label = connected_components(graph, directed=False)
+        first = np.full(label.max() + 1, -1)
+        first[label[::-1]] = np.arange(len(label))[::-1]  # smallest id of each group
+        faces_out = first[label][faces_out]
+    # Fans at sphere poles and slivers on seams collapse to repeated indices: drop them.
+    keep = (faces_out[:, 0] != faces_out[:, 1]) & (faces_out[:, 1] != faces_out[:, 2]) & (faces_out[:, 0] != faces_out[:, 2])
+    return vertices, faces_out[keep]
+
+
+def closed_surface(faces: np.ndarray) -> tuple[bool, int]:
+    """(closed, pinched edges) of a triangle mesh given by vertex ids.
+
+    Closed means every directed edge is matched by as many reversed ones: no
+    boundary and consistent winding, so the mesh bounds a volume. An edge used
+    by four triangles (two surfaces meeting along a tiny B-rep edge of a lens
+    the mesher did not subdivide) is allowed and counted as pinched.
+    """
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
+    n = int(directed.max()) + 1 if len(directed) else 1
+    keys, counts = np.unique(directed[:, 0] * n + directed[:, 1], return_counts=True)
+    reverse = directed[:, 1] * n + directed[:, 0]
+    rkeys, rcounts = np.unique(reverse, return_counts=True)
+    closed = len(keys) == len(rkeys) and np.array_equal(keys, rkeys) and np.array_equal(counts, rcounts)
+    undirected = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)[1]
+    return bool(closed), int(np.count_nonzero(undirected > 2))
+
+
+def close_cracks(vertices: np.ndarray, faces: np.ndarray, max_width_mm: float,
+                 max_edges: int = CRACK_MAX_EDGES) -> tuple[np.ndarray, int]:
+    """Close thin boundary loops (cracks) of at most ``max_edges`` edges with a triangle fan.
+
+    Booleans can leave two coincident B-rep edges where one shared edge was
+    due (a T-junction: one side split into more nodes than the other); the
+    mesh then has a sliver crack where the two edges' polylines differ, at
+    most about the chordal deflection wide. A loop counts as a crack when the
+    fan closing it has less area than a strip ``max_width_mm`` wide along its
+    perimeter (:func:`export_stl` passes its deflection); real openings are
+    left for :func:`closed_surface` to reject. Returns the faces and the
+    number of cracks closed.
+    """
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    n = int(faces.max()) + 1
+    key = directed[:, 0] * n + directed[:, 1]
+    open_edges = directed[~np.isin(key, directed[:, 1] * n + directed[:, 0])]
+    nxt = dict(zip(open_edges[:, 0].tolist(), open_edges[:, 1].tolist()))
+    if len(nxt) != len(open_edges):  # a vertex starts two open edges: not simple cracks
+        return faces, 0
+    new, closed, seen = [], 0, set()
+    for start in sorted(nxt):  # a walk over the few open edges, not over the mesh
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen and v in nxt:
+            seen.add(v)
+            loop.append(v)
+            v = nxt[v]
+        if v != start or len(loop) > max_edges or len(loop) < 3:
+            continue
+        fan = np.array([(loop[0], loop[i + 1], loop[i]) for i in range(1, len(loop) - 1)])
+        p = vertices[fan]
+        area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+        ring = vertices[np.array(loop)]
+        perimeter = np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum()
+        if area > max_width_mm * perimeter:
+            continue
+        new += fan.tolist()
+        closed += 1
+    return (np.vstack([faces, np.array(new, dtype=faces.dtype)]) if new else faces), closed
+
+
 def export_stl(shape, path: str | os.PathLike, deflection_mm: float = 0.05,
                angular_deflection_deg: float = 30.0) -> Path:
-    """Write a binary STL tessellated from the B-rep; checked watertight before the rename.
+    """Write a binary STL tessellated from the B-rep; checked closed before the rename.
+
+    The triangles of all faces are stitched through the B-rep's own edges
+    (:func:`brep_mesh`), not by merging vertices by position, so the check
+    sees the shell OCCT built; cracks narrower than the deflection at boolean
+    T-junctions (:func:`close_cracks`) are fanned shut first.
 
     Args:
         shape: build123d Shape (a Part from :func:`splintcad.solid.build_solid`).
@@ -101,36 +275,28 @@ def export_stl(shape, path: str | os.PathLike, deflection_mm: float = 0.05,
             degrees); 15 degrees would override it.
 
     Raises :class:`StageError` (and writes nothing) when the mesh is not
-    watertight, or its volume differs from the B-rep's by more than the
+    closed (:func:`closed_surface`), or its volume differs from the B-rep's by more than the
     deflection allows (1.1 x deflection x area + 0.1 %).
     """
     import trimesh
 
     _mesh_absolute(shape, deflection_mm, angular_deflection_deg)
     path = Path(path)
+    vertices, faces = brep_mesh(shape.wrapped)
+    closed, _pinched = closed_surface(faces)
+    if not closed:
+        faces, _cracks = close_cracks(vertices, faces, deflection_mm)
+        closed, _pinched = closed_surface(faces)
+    if not closed:
+        raise StageError(f"{path}: tessellation is not watertight")
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    # Facets lie within deflection_mm of the surface, so the volumes may
+    # differ by at most about deflection x area; more means lost pieces.
+    brep_volume = shape.volume
+    allowed = 1.1 * deflection_mm * mesh.area + 1e-3 * brep_volume
+    if abs(mesh.volume - brep_volume) > allowed:
+        raise StageError(f"{path}: mesh volume {mesh.volume:.1f} mm3 vs B-rep {brep_volume:.1f} mm3")
     with atomic_path(path) as tmp:
-        writer = StlAPI_Writer()
-        writer.ASCIIMode = False
-        if not writer.Write(shape.wrapped, str(tmp)):
-            raise StageError(f"{path}: STL writer failed")
-        # STL stores loose triangles; merging equal vertices (BRepMesh shares the
-        # nodes of every edge between its two faces) must give a closed surface.
-        # BRepMesh leaves a few zero-area triangles at sphere poles, which would
-        # make edges used four times: drop them, then check and rewrite.
-        mesh = trimesh.load(tmp, file_type="stl", process=True)
-        mesh.update_faces(mesh.nondegenerate_faces())
-        mesh.remove_unreferenced_vertices()
-        if not mesh.is_watertight:
-            mesh.merge_vertices(digits_vertex=5)  # 1e-5 mm: float32 round-off only
-            mesh.update_faces(mesh.nondegenerate_faces())
-        if not mesh.is_watertight:
-            raise StageError(f"{path}: tessellation is not watertight")
-        # Facets lie within deflection_mm of the surface, so the volumes may
-        # differ by at most about deflection x area; more means lost pieces.
-        brep_volume = shape.volume
-        allowed = 1.1 * deflection_mm * mesh.area + 1e-3 * brep_volume
-        if abs(mesh.volume - brep_volume) > allowed:
-            raise StageError(f"{path}: mesh volume {mesh.volume:.1f} mm3 vs B-rep {brep_volume:.1f} mm3")
         mesh.export(tmp, file_type="stl")
     return path
 

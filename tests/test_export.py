@@ -91,3 +91,26 @@ def test_3mf(part, tmp_path):
     scene = trimesh.load(path)
     mesh = trimesh.util.concatenate(list(scene.geometry.values()))
     assert mesh.volume == pytest.approx(part.volume, rel=0.01)
+
+
+def test_closed_surface_and_crack_closing():
+    from splintcad.export import close_cracks, closed_surface
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    assert closed_surface(sphere.faces) == (True, 0)
+    cracked = sphere.faces[1:]  # one triangle missing: a 3-edge crack
+    assert not closed_surface(cracked)[0]
+    faces, n = close_cracks(sphere.vertices, cracked, 0.01)
+    assert n == 0  # a whole missing triangle is an opening, not a crack
+    sliver = sphere.vertices.copy()
+    a, b, c = sphere.faces[0]
+    sliver[c] = 0.5 * (sliver[a] + sliver[b]) + 1e-4  # squash the missing triangle to a sliver
+    faces, n = close_cracks(sliver, cracked, 0.01)
+    assert n == 1 and closed_surface(faces)[0]
+    # A real opening (a whole cap of triangles gone) is larger than a crack: left open.
+    cap = sphere.vertices[sphere.faces].mean(axis=1)[:, 2] > 0.5
+    faces, n = close_cracks(sphere.vertices, sphere.faces[~cap], 0.01, max_edges=6)
+    assert n == 0 and not closed_surface(faces)[0]
+    flipped = sphere.faces.copy()
+    flipped[0] = flipped[0, ::-1]  # inconsistent winding is not closed either
+    assert not closed_surface(flipped)[0]
