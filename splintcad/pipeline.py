@@ -112,9 +112,9 @@ def stage_solid(state: BuildState) -> dict:
     state.solid = result = build_solid(state.lattice, p.bar_radius_mm, p.node_radius)
     state.pending["splint.stl"] = lambda path: export_stl(result.part, path, p.stl_deflection_mm)
     state.pending["splint.step"] = lambda path: export_step(result.part, path)
-    return {**result.summary(), "weight_g": round(weight_g(result.volume_mm3, p.density_g_cm3), 2),
-            "summary": (f"{result.solids} valid solid, {result.volume_mm3 / 1000:.1f} cm3, "
-                        f"{weight_g(result.volume_mm3, p.density_g_cm3):.1f} g, "
+    weight = weight_g(result.volume_mm3, p.density_g_cm3)
+    return {**result.summary(), "weight_g": round(weight, 2),
+            "summary": (f"{result.solids} valid solid, {result.volume_mm3 / 1000:.1f} cm3, {weight:.1f} g, "
                         f"{100 * result.volume_error:+.3f} % vs mesh union")}
 
 
