@@ -21,6 +21,7 @@ from OCP.BRepMesh import BRepMesh_IncrementalMesh
 
 from .errors import StageError
 from .io import atomic_path
+from .lattice import edge_loops
 
 SEAM_JOIN_MM = 1e-6  # nodes this close on a seam or at a B-rep vertex are one point
 CRACK_MAX_EDGES = 40  # boundary loops up to this size may be T-junction cracks
@@ -230,30 +231,23 @@ def close_cracks(vertices: np.ndarray, faces: np.ndarray, max_width_mm: float,
     n = int(faces.max()) + 1
     key = directed[:, 0] * n + directed[:, 1]
     open_edges = directed[~np.isin(key, directed[:, 1] * n + directed[:, 0])]
-    nxt = dict(zip(open_edges[:, 0].tolist(), open_edges[:, 1].tolist()))
-    if len(nxt) != len(open_edges):  # a vertex starts two open edges: not simple cracks
+    try:
+        loops = edge_loops(open_edges)
+    except ValueError:  # a vertex starts two open edges: not simple cracks
         return faces, 0
-    new, closed, seen = [], 0, set()
-    for start in sorted(nxt):  # a walk over the few open edges, not over the mesh
-        if start in seen:
+    new = []
+    for loop in loops:  # the few open loops, not the mesh
+        if not 3 <= len(loop) <= max_edges:
             continue
-        loop, v = [], start
-        while v not in seen and v in nxt:
-            seen.add(v)
-            loop.append(v)
-            v = nxt[v]
-        if v != start or len(loop) > max_edges or len(loop) < 3:
-            continue
-        fan = np.array([(loop[0], loop[i + 1], loop[i]) for i in range(1, len(loop) - 1)])
+        i = np.arange(1, len(loop) - 1)
+        fan = np.stack([np.full(len(i), loop[0]), loop[i + 1], loop[i]], axis=1)
         p = vertices[fan]
         area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
-        ring = vertices[np.array(loop)]
+        ring = vertices[loop]
         perimeter = np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum()
-        if area > max_width_mm * perimeter:
-            continue
-        new += fan.tolist()
-        closed += 1
-    return (np.vstack([faces, np.array(new, dtype=faces.dtype)]) if new else faces), closed
+        if area <= max_width_mm * perimeter:
+            new.append(fan.astype(faces.dtype))
+    return (np.vstack([faces, *new]) if new else faces), len(new)
 
 
 def export_stl(shape, path: str | os.PathLike, deflection_mm: float = 0.05,

@@ -105,20 +105,10 @@ class Lattice:
         be = self.boundary_edges
         if len(be) == 0:
             return ()
-        nxt = dict(zip(be[:, 0].tolist(), be[:, 1].tolist()))
-        if len(nxt) != len(be):
-            raise ValueError("boundary is not a set of simple loops (non-manifold rim vertex)")
-        loops, seen = [], set()
-        # A walk over rim vertices: rims are short and this runs once per lattice.
-        for start in sorted(nxt):
-            if start in seen:
-                continue
-            loop, v = [], start
-            while v not in seen:
-                seen.add(v)
-                loop.append(v)
-                v = nxt[v]
-            loops.append(np.array(loop, dtype=np.int64))
+        try:
+            loops = edge_loops(be)
+        except ValueError:
+            raise ValueError("boundary is not a set of simple loops (non-manifold rim vertex)") from None
         loops.sort(key=lambda a: (-len(a), int(a.min())))
         return tuple(loops)
 
@@ -144,6 +134,31 @@ class Lattice:
     def with_faces(self, vertices: np.ndarray, faces: np.ndarray) -> "Lattice":
         """The same radius and surface with new vertices and connectivity."""
         return replace(self, vertices=vertices, faces=faces)
+
+
+def edge_loops(directed: np.ndarray) -> list[np.ndarray]:
+    """The closed loops formed by directed edges ``(a, b)``, as vertex-index arrays.
+
+    Each loop follows its edges, starting at its smallest vertex; chains that
+    do not close are left out. Raises ``ValueError`` when a vertex starts two
+    edges (the edges are not simple loops).
+    """
+    nxt = dict(zip(directed[:, 0].tolist(), directed[:, 1].tolist()))
+    if len(nxt) != len(directed):
+        raise ValueError("edges do not form simple loops: a vertex starts two of them")
+    loops, seen = [], set()
+    # A walk over the loops' vertices: loops (rims, cracks) are short.
+    for start in sorted(nxt):
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen and v in nxt:
+            seen.add(v)
+            loop.append(v)
+            v = nxt[v]
+        if v == start:
+            loops.append(np.array(loop, dtype=np.int64))
+    return loops
 
 
 def read_lattice(path: str | os.PathLike, bar_radius_mm: float = 2.0) -> Lattice:
