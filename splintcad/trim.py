@@ -20,6 +20,7 @@ import trimesh
 
 from .axis import LimbAxis, Profile
 from .errors import StageError
+from .lattice import Lattice
 from .params import DesignParams, Plane
 
 HAND_WIDTH_RATIO = 1.25  # the thenar web starts where the section is 25 % wider than the wrist
@@ -128,6 +129,4 @@ def _wraps_axis(piece: trimesh.Trimesh, axis: LimbAxis) -> bool:
 
 
 def _count_boundary_loops(mesh: trimesh.Trimesh) -> int:
-    from .lattice import Lattice
-
     return len(Lattice(mesh.vertices, mesh.faces).boundary_loops)
