@@ -98,7 +98,7 @@ def brep_mesh(shape) -> tuple[np.ndarray, np.ndarray]:
     they share on every B-rep edge (``Poly_PolygonOnTriangulation``), seam
     edges join a face to itself, and the nodes of a degenerate (pole) edge
     become one vertex. Nothing is merged by position, so two surfaces that
-    merely touch stay separate and a watertight result means the B-rep's own
+    merely touch stay separate and a closed result means the B-rep's own
     shell is closed. Call :func:`_mesh_absolute` first. The loops run per face
     and per edge (OCCT hands out one node at a time), not in a hot path.
     """
