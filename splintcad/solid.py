@@ -62,7 +62,7 @@ from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
 from OCP.GProp import GProp_GProps
 from OCP.TopAbs import TopAbs_SOLID
 from OCP.TopExp import TopExp_Explorer
-from OCP.TopoDS import TopoDS_Shape
+from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -370,18 +370,26 @@ def _from_brep(data: bytes) -> TopoDS_Shape:
     return shape
 
 
-def _count(shape: TopoDS_Shape, kind) -> int:
-    ex, n = TopExp_Explorer(shape, kind), 0
+def solids_of(shape: TopoDS_Shape) -> list[TopoDS_Shape]:
+    """The solids of a shape, in OCCT's (deterministic) traversal order."""
+    ex, out = TopExp_Explorer(shape, TopAbs_SOLID), []
     while ex.More():
-        n += 1
+        out.append(TopoDS.Solid_s(ex.Current()))
         ex.Next()
-    return n
+    return out
 
 
-def _volume(shape: TopoDS_Shape) -> float:
+def volume_and_centre(shape: TopoDS_Shape) -> tuple[float, np.ndarray]:
+    """Volume (mm^3) and centre of mass (mm) of a shape."""
     props = GProp_GProps()
     BRepGProp.VolumeProperties_s(shape, props)
-    return props.Mass()
+    c = props.CentreOfMass()
+    return props.Mass(), np.array([c.X(), c.Y(), c.Z()])
+
+
+def is_valid(shape: TopoDS_Shape) -> bool:
+    """OCCT's BRepCheck verdict on a shape."""
+    return bool(BRepCheck_Analyzer(shape).IsValid())
 
 
 def _make_primitives(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray) -> list[TopoDS_Shape]:
@@ -500,8 +508,8 @@ def _check_against_mesh(shape: TopoDS_Shape, bars: BarSet, idx_edges: np.ndarray
     mesh = _mesh_union_manifold(bars, idx_edges, idx_nodes, segments)
     want_solids = len(mesh.decompose())
     mv = mesh.volume()
-    vol = _volume(shape)
-    solids = _count(shape, TopAbs_SOLID)
+    vol = volume_and_centre(shape)[0]
+    solids = len(solids_of(shape))
     if solids != want_solids:
         raise StageError(f"fuse gave {solids} solids, the mesh union {want_solids}")
     if abs(vol - mv) > tol * mv:
@@ -527,7 +535,7 @@ def _run_job(job: _Job) -> tuple[bytes, float, float]:
         shapes = [_from_brep(p) for p in job.parts]
         shape = _fuse(shapes, job.fuzzy, job.parallel)
         vol = float("nan")
-        if _count(shape, TopAbs_SOLID) > sum(_count(p, TopAbs_SOLID) for p in shapes):
+        if len(solids_of(shape)) > sum(len(solids_of(p)) for p in shapes):
             raise StageError("merge produced more solids than its parts")
     else:
         shape = _fuse(_make_primitives(bars, job.idx_edges, job.idx_nodes), job.fuzzy, job.parallel)
@@ -720,16 +728,16 @@ def build_solid(
         method = f"bisection-tree leaf={leaf} workers={workers}" + (f" fuzzy={fuzzy:g}" if fuzzy else "")
         try:
             shape, (mv, mesh_parts), _timing = _fuse_tree(bars, leaf, workers, fuzzy)
-            if not BRepCheck_Analyzer(shape).IsValid():
+            if not is_valid(shape):
                 raise StageError("BRepCheck_Analyzer: the fused solid is not valid")
-            solids = _count(shape, TopAbs_SOLID)
+            solids = len(solids_of(shape))
             # Bars of non-adjacent nodes may overlap (thin triangles), so the
             # mesh union's pieces, not the graph's components, say how many
             # solids there must be.
             if solids != mesh_parts:
                 raise StageError(f"{solids} solids, the mesh union has {mesh_parts} pieces "
                                  f"({want_solids} graph components)")
-            vol = _volume(shape)
+            vol = volume_and_centre(shape)[0]
             if abs(vol - mv) > VOLUME_TOLERANCE * mv:
                 raise StageError(f"volume {vol:.1f} mm3 differs from the mesh union's {mv:.1f} mm3 "
                                  f"by {100 * (vol / mv - 1):+.2f} %")

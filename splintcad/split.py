@@ -29,17 +29,13 @@ from typing import Any
 import numpy as np
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse, BRepAlgoAPI_Splitter
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
-from OCP.BRepCheck import BRepCheck_Analyzer
-from OCP.BRepGProp import BRepGProp
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
-from OCP.GProp import GProp_GProps
-from OCP.TopAbs import TopAbs_SOLID
-from OCP.TopExp import TopExp_Explorer
-from OCP.TopoDS import TopoDS, TopoDS_Shape
+from OCP.TopoDS import TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 
 from .errors import StageError
 from .holders import SplitPlane
+from .solid import is_valid, solids_of, volume_and_centre  # noqa: F401  (re-exported)
 
 #: A dropped fragment larger than this fraction of its part's volume is an error, not a crumb.
 MAX_FRAGMENT_FRACTION = 0.01
@@ -67,27 +63,6 @@ def _boolean(op, args: Sequence[TopoDS_Shape], tools: Sequence[TopoDS_Shape], wh
     if not op.IsDone():
         raise StageError(f"{what}: OCCT boolean failed")
     return op.Shape()
-
-
-def solids_of(shape: TopoDS_Shape) -> list[TopoDS_Shape]:
-    """The solids of a shape, in OCCT's (deterministic) traversal order."""
-    ex, out = TopExp_Explorer(shape, TopAbs_SOLID), []
-    while ex.More():
-        out.append(TopoDS.Solid_s(ex.Current()))
-        ex.Next()
-    return out
-
-
-def volume_and_centre(shape: TopoDS_Shape) -> tuple[float, np.ndarray]:
-    """Volume (mm^3) and centre of mass (mm) of a shape."""
-    props = GProp_GProps()
-    BRepGProp.VolumeProperties_s(shape, props)
-    c = props.CentreOfMass()
-    return props.Mass(), np.array([c.X(), c.Y(), c.Z()])
-
-
-def is_valid(shape: TopoDS_Shape) -> bool:
-    return bool(BRepCheck_Analyzer(shape).IsValid())
 
 
 def common_volume(a: TopoDS_Shape, b: TopoDS_Shape) -> float:
