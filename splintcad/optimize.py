@@ -713,7 +713,6 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
         rest = k.c * np.bincount(edges.ravel(), np.repeat(length, 2), len(x)) / np.maximum(deg, 1)
     h = k.target_length_mm if k.target_length_mm is not None else _target_length(lattice)
     history: list[float] = []
-    v = np.zeros_like(x)
 
     def step(x, v, normal, in_plane, tangent, edges, ears):
         i, j = edges.T
