@@ -44,15 +44,21 @@ never come closer to a rim bar ``ab`` of their triangle than ``rim_gap * |ab|``
 (a move that would is cancelled): DistMesh's outward push otherwise drives a
 node onto the rim between two rim nodes, a flat triangle no flip can mend.
 
-Known limit (faithful mode, paper's draft): one "ear" triangle (faces[400],
-three consecutive rim vertices on a straight stretch of the thumb-hole rim)
-stays a sliver (q ~ 0.002): with its corners on the rim and connectivity fixed
-it can open only by spreading over the rim's bend at vertex 67, which shears
-shut the neighbouring triangle of the one-triangle-wide strip to the distal rim.
-Variants tried (rim nodes driven by rim bars only, rim-to-rim chords ignored,
-weighted mixes) trade one sliver for the other and cost open area; freeing the
-rim makes the contracting springs shrink the tube. ``default`` mode, which may
-change connectivity, removes the ear.
+Known limit (faithful mode, paper's draft): one "ear" triangle, faces[400] =
+(67, 156, 54), has all three corners on the thumb-hole rim, consecutive along it
+(54 lies in no other face). Seen from the lattice that rim turns away from the
+lattice at every polyline vertex but one (156, by 5 deg), and three points taken
+in order along such a curve span a triangle on the hole's side: with its corners
+on the rim polyline the ear is a sliver or lies over the hole, inverted. Over all
+ordered triples of rim points the best ear that is not inverted has q ~ 0.004
+(the draft's own, q = 0.005, is folded over its neighbour faces[143]), so no rim
+rule can bring faithful q_min to the paper's 0.18 with connectivity fixed.
+Measured: the rule above 0.002; exact tangent-cone sliding (a vertex at a
+polyline vertex moves only onto a segment the force points along) 0.004; also
+holding polyline corners sharper than 20-45 deg 0.004; rim-to-rim chords with
+the rim's arc length as rest length 0.004; ignoring those chords opens the ear
+(q 0.2) only by inverting it over the hole. Every other triangle reaches
+q >= 0.18. ``default`` mode, which may change connectivity, removes the ear.
 
 The support must be a surface that does not fold over itself (as any remesh or
 offset surface): its vertex normals decide what "flipped" means.

@@ -131,11 +131,10 @@ def test_faithful_beats_paper_output(draft, faithful):
 
 @needs_data
 @pytest.mark.xfail(strict=True, reason=(
-    "faces[400] is an ear: corners 156, 54, 67 consecutive on the thumb-hole rim, which is straight "
-    "there; it opens only if its corners spread over the rim's 55 deg bend at 67, and vertex 67 also "
-    "holds faces[62], a triangle of the one-triangle-wide strip between the thumb hole and the distal "
-    "rim, which that spreading shears shut. No rim-sliding rule tried (rim bars only, chords dropped, "
-    "weighted) gets both faces >= 0.18 with connectivity fixed; rims leaving the rim collapse the tube"))
+    "faces[400] is an ear: corners 67, 156, 54 consecutive on the thumb-hole rim, which turns away from "
+    "the lattice everywhere but at 156 (5 deg), so three ordered points on it span a sliver or a triangle "
+    "inverted over the hole: the best non-inverted ear with its corners on the rim has q = 0.004. With "
+    "connectivity fixed and rims on the rim no rule reaches 0.18 (see optimize's 'Known limit')"))
 def test_faithful_q_min_paper_target(faithful):
     assert measure(faithful.lattice).q_min >= 0.18
 
