@@ -4,7 +4,8 @@ Run: ``.venv/bin/python bench/bench_optimize.py [--repeats 3] [--sizes 1000 5000
 Prints the paper's draft (when ../shared/data exists) and open-tube drafts of
 about 1k / 5k / 20k vertices with 13 mm struts (a jittered isotropic remesh,
 its own triangles as the support, like a draft read from a file). Medians of
-``--repeats`` runs.
+``--repeats`` runs; ``ears`` is the number of ear tips dropped before relaxing
+(faithful mode; see optimize's "Ear tips").
 """
 
 from __future__ import annotations
@@ -95,15 +96,15 @@ def main() -> None:
         cases.append(("paper draft", read_lattice(DATA / "wrist_draft_lattice.obj", 2.0)))
     for n in args.sizes:
         cases.append((f"tube ~{n}", tube_lattice(n)))
-    print(f"{'lattice':<14} {'mode':<9} {'verts':>6} {'steps':>6} {'stop':>5} {'median s':>9} {'ms/step':>8} "
-          f"{'ms/step/kvert':>14}  measures after")
+    print(f"{'lattice':<14} {'mode':<9} {'verts':>6} {'ears':>4} {'steps':>6} {'stop':>5} {'median s':>9} "
+          f"{'ms/step':>8} {'ms/step/kvert':>14}  measures after")
     for name, lat in cases:
         for mode in ("faithful", "default"):
             t, res = timed(lat, mode, args.repeats)
             per = 1000 * t / max(res.steps, 1)
-            print(f"{name:<14} {mode:<9} {len(lat.vertices):>6} {res.steps:>6} {res.stop_reason:>5} {t:>9.2f} "
-                  f"{per:>8.2f} {per / (len(lat.vertices) / 1000):>14.3f}  {measure(res.lattice).summary()}",
-                  flush=True)
+            print(f"{name:<14} {mode:<9} {len(lat.vertices):>6} {res.ears_dropped:>4} {res.steps:>6} "
+                  f"{res.stop_reason:>5} {t:>9.2f} {per:>8.2f} {per / (len(lat.vertices) / 1000):>14.3f}  "
+                  f"{measure(res.lattice).summary()}", flush=True)
 
 
 if __name__ == "__main__":

@@ -76,6 +76,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     print(f"before: {measure(draft).summary()}")
     print(f"after:  {measure(result.lattice).summary()}")
     print(f"{args.mode} mode, {result.steps} steps, stopped by {result.stop_reason}, "
+          f"{result.ears_dropped} ear tips dropped, "
           f"max distance from the draft {measure(result.lattice).surface_distance_max_mm:.2g} mm")
     write_lattice(result.lattice, args.output)
     print(f"wrote {args.output}")

@@ -3,7 +3,8 @@
 Two modes share one integrator and one surface constraint:
 
 ``faithful``
-    The paper's scheme, connectivity unchanged. Vertex ``i`` has rest length
+    The paper's scheme, connectivity unchanged but for its ear tips (dropped
+    first, see "Ear tips" below). Vertex ``i`` has rest length
     ``c * (mean draft length of the edges at i)``, ``c = 0.5``, so every spring
     starts stretched. Hooke's law, read physically (a stretched spring pulls
     ``i`` towards ``j``): ``F_i = sum_j k_s (|x_j - x_i| - l_i0) e_ij`` with
@@ -31,7 +32,7 @@ when ``D(t) / max D < stop_ratio`` (5 %) or after ``max_steps``.
 
 The support is ``lattice.support``: the lattice's ``surface`` when it has one,
 else the input's own triangles, frozen at the start; the support's faces never
-change, only the lattice's connectivity does (``default`` mode).
+change, only the lattice's connectivity does (``default`` mode; ear tips in ``faithful``).
 
 Rim rule. Rim (boundary) vertices slide along the rim: each lattice boundary
 loop is tied to one boundary loop of the support (the nearest), its vertices'
@@ -44,21 +45,31 @@ never come closer to a rim bar ``ab`` of their triangle than ``rim_gap * |ab|``
 (a move that would is cancelled): DistMesh's outward push otherwise drives a
 node onto the rim between two rim nodes, a flat triangle no flip can mend.
 
-Known limit (faithful mode, paper's draft): one "ear" triangle, faces[400] =
-(67, 156, 54), has all three corners on the thumb-hole rim, consecutive along it
-(54 lies in no other face). Seen from the lattice that rim turns away from the
-lattice at every polyline vertex but one (156, by 5 deg), and three points taken
-in order along such a curve span a triangle on the hole's side: with its corners
-on the rim polyline the ear is a sliver or lies over the hole, inverted. Over all
-ordered triples of rim points the best ear that is not inverted has q ~ 0.004
-(the draft's own, q = 0.005, is folded over its neighbour faces[143]), so no rim
-rule can bring faithful q_min to the paper's 0.18 with connectivity fixed.
-Measured: the rule above 0.002; exact tangent-cone sliding (a vertex at a
-polyline vertex moves only onto a segment the force points along) 0.004; also
-holding polyline corners sharper than 20-45 deg 0.004; rim-to-rim chords with
-the rim's arc length as rest length 0.004; ignoring those chords opens the ear
-(q 0.2) only by inverting it over the hole. Every other triangle reaches
-q >= 0.18. ``default`` mode, which may change connectivity, removes the ear.
+Ear tips (``drop_ears``, on in ``faithful`` mode). Before relaxing, every ear
+tip, a rim vertex in exactly one triangle (degree 2, both its bars on the rim),
+is dropped with its triangle; the rim then runs along the ear's third edge, the
+chord, whose two ends stay rim vertices sliding on the support's rim polyline
+as above (the support itself, ear included, is unchanged, so every node still
+lies on the draft surface). Nothing else changes: the other vertices keep their
+order (:attr:`OptimizeResult.dropped_vertices` and ``source_vertices`` give the
+index map), the other faces their corners. This is what the paper's own output
+shows: their draft has 259 vertices / 717 edges, their optimised wrist lattice
+(TrussStructure.txt of sim3DMedLab/3D-printed-splints-demo-tutorial) 258 nodes /
+715 edges, exactly one degree-2 vertex and its two bars fewer; it has no bar at
+the draft's ear tip 54 (faces[400] = (67, 156, 54), 54 in no other face) and
+keeps the chord bar 67-156. That ear cannot be kept anyway: its corners are
+consecutive on the thumb-hole rim, which turns away from the lattice at every
+polyline vertex but one (156, by 5 deg), so three ordered points on it span a
+sliver or a triangle inverted over the hole (the best non-inverted ear with its
+corners on the rim has q ~ 0.004; kept, faithful q_min is 0.002; dropped, 0.31).
+One pass only: dropping a tip can make a chord end a new tip, and repeating
+would eat a rim strip triangle by triangle; the paper's counts show one vertex
+gone (on its draft one pass leaves no new tip, so a second would change
+nothing there). A lone triangle, or the two triangles of a lone diamond, is no
+ear (dropping it would orphan vertices). ``default`` mode leaves ``drop_ears``
+off: its collapses and flips remove the ear anyway, and dropping it first
+measured worse on the paper's draft (q_min 0.79 against 0.82, open area 23.7 %
+against 24.3 %).
 
 The support must be a surface that does not fold over itself (as any remesh or
 offset surface): its vertex normals decide what "flipped" means.
@@ -84,7 +95,7 @@ moves after the splits/collapses have died down to 5 % of the first ones.
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -118,6 +129,10 @@ class OptimizeConstants:
         remesh_steps: default mode, relaxation steps after each split/collapse round.
         rim_gap: an interior node never moves closer to a rim bar ab of its triangle than
             rim_gap * |ab| (0.15: that triangle keeps q >= ~0.16).
+        drop_ears: before relaxing, drop every ear tip (a rim vertex in exactly one triangle)
+            with its triangle, one pass (see "Ear tips" in the module docstring). True in
+            ``faithful`` mode (the paper's output is its draft without its ear tip), False in
+            ``default`` mode (its own collapses and flips already remove ears).
     """
 
     c: float = 0.5
@@ -134,12 +149,13 @@ class OptimizeConstants:
     remesh_rounds: int = 6
     remesh_steps: int = 10
     rim_gap: float = 0.15
+    drop_ears: bool = True
 
 
 #: Defaults per mode; keyword constants passed to :func:`optimize` override them.
 DEFAULTS: dict[str, OptimizeConstants] = {
     "faithful": OptimizeConstants(),
-    "default": OptimizeConstants(dt=0.45, max_steps=1000),
+    "default": OptimizeConstants(dt=0.45, max_steps=1000, drop_ears=False),
 }
 
 
@@ -154,6 +170,10 @@ class OptimizeResult:
         history: (steps,) D(t), summed distance all vertices moved in each step, mm.
         mode: ``"faithful"`` or ``"default"``.
         constants: the constants used.
+        dropped_vertices: sorted input indices of the ear tips dropped before relaxing
+            (``constants.drop_ears``), empty when none. The other vertices keep their order:
+            in ``faithful`` mode output vertex ``i`` is input vertex ``source_vertices[i]``
+            and the output faces are the input faces less the ears, renumbered.
     """
 
     lattice: Lattice
@@ -162,10 +182,24 @@ class OptimizeResult:
     history: np.ndarray
     mode: str
     constants: OptimizeConstants
+    dropped_vertices: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def stop_reason(self) -> str:
         return "ratio" if self.converged else "cap"
+
+    @property
+    def ears_dropped(self) -> int:
+        """How many ear tips (vertices, each with its one triangle) were dropped."""
+        return len(self.dropped_vertices)
+
+    @property
+    def source_vertices(self) -> np.ndarray | None:
+        """``faithful`` mode: the input index of each output vertex; ``None`` in ``default`` mode."""
+        if self.mode != "faithful":
+            return None
+        n = len(self.lattice.vertices) + len(self.dropped_vertices)
+        return np.delete(np.arange(n), self.dropped_vertices)
 
 
 # --------------------------------------------------------------------------- closest points
@@ -472,6 +506,45 @@ def _rim_apexes(faces: np.ndarray, rim: np.ndarray) -> tuple[np.ndarray, np.ndar
     return tail[sel], head[sel], apex[sel]
 
 
+def _ear_tips(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ear tips of ``faces`` (n vertices): (tip vertices, their triangles), sorted by tip.
+
+    An ear tip is a vertex in exactly one triangle (so both its edges are rim bars)
+    whose third edge, the chord, is shared with another triangle: dropping the tip
+    and its triangle moves the rim onto the chord and leaves the mesh manifold with
+    the same rims. A lone triangle (all three edges on the rim) is no ear, nor are the
+    two triangles of a lone diamond (two ears on one chord).
+    """
+    count = np.bincount(faces.ravel(), minlength=n)
+    lone = count[faces] == 1
+    fid = np.flatnonzero(lone.sum(1) == 1)  # two lone corners: a lone triangle
+    f = faces[fid]
+    rows = np.arange(len(f))
+    k = np.argmax(lone[fid], 1)  # the tip's corner
+    a, b = f[rows, (k + 1) % 3], f[rows, (k + 2) % 3]
+    key = _half_edges(faces, n)[4]
+    ukey, cnt = np.unique(key, return_counts=True)
+    chord = np.minimum(a, b) * n + np.maximum(a, b)
+    uc, cc = np.unique(chord, return_counts=True)
+    shared = (cnt[np.searchsorted(ukey, chord)] == 2) & (cc[np.searchsorted(uc, chord)] == 1)
+    tips, ears = f[rows, k][shared], fid[shared]
+    order = np.argsort(tips, kind="stable")
+    return tips[order], ears[order]
+
+
+def _drop_ears(x: np.ndarray, faces: np.ndarray):
+    """One pass of ear-tip removal: (x, faces, dropped input indices); order of the rest kept."""
+    tips, ears = _ear_tips(faces, len(x))
+    if len(tips) == 0:
+        return x, faces, tips
+    keep_f = np.ones(len(faces), bool)
+    keep_f[ears] = False
+    alive = np.ones(len(x), bool)
+    alive[tips] = False
+    renum = np.cumsum(alive) - 1
+    return x[alive], renum[faces[keep_f]], tips
+
+
 def _face_normals(x: np.ndarray, faces: np.ndarray) -> np.ndarray:
     p = x[faces]
     return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
@@ -685,7 +758,7 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
 
     Args:
         lattice: the draft lattice (mm). Its ``support`` is the constraint surface.
-        mode: ``"faithful"`` (the paper's scheme, connectivity unchanged) or
+        mode: ``"faithful"`` (the paper's scheme, connectivity unchanged but for dropped ear tips) or
             ``"default"`` (DistMesh-style, uniform target length, edge flips,
             split/collapse; best measures).
         **constants: overrides of :class:`OptimizeConstants` fields (defaults per mode in
@@ -709,7 +782,13 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
     support = lattice.support  # frozen: for a file lattice, the draft's own triangles
     x = lattice.vertices.copy()
     faces = lattice.faces.copy()
-    con = _Constraint(support, x, lattice, smooth=not faithful)
+    dropped = np.zeros(0, np.int64)
+    work = lattice
+    if k.drop_ears:  # one pass; the support keeps the ears (their rim arcs stay the rim)
+        x, faces, dropped = _drop_ears(x, faces)
+        if len(dropped):
+            work = Lattice(x, faces, lattice.bar_radius_mm, lattice.surface)
+    con = _Constraint(support, x, work, smooth=not faithful)
     rim = con.loop_of.copy()  # support rim loop id per vertex, -1 inside
     x, normal, in_plane, tangent = con.project(x)
     edges = _edges(faces, len(x))
@@ -780,8 +859,8 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
 
     if faithful:
         x, faces, converged = relax(x, faces, k.max_steps)
-        out = lattice.with_vertices(x)
-        return OptimizeResult(out, len(history), converged, np.asarray(history), mode, k)
+        out = lattice.with_vertices(x) if len(dropped) == 0 else lattice.with_faces(x, faces)
+        return OptimizeResult(out, len(history), converged, np.asarray(history), mode, k, dropped)
     # Default mode, DistMesh-like: the target length h fixes the vertex count (faces of an
     # equilateral mesh of side h covering the area); relax with flips, then collapse the
     # shortest / split the longest edges towards that count (and every edge into
@@ -806,4 +885,5 @@ def optimize(lattice: Lattice, mode: str = "default", **constants: Any) -> Optim
         x, faces, _ = relax(x, faces, k.remesh_steps, stop=False)
     x, faces, converged = relax(x, faces, k.max_steps)
     faces = _flip_delaunay(x, faces, con.project(x)[1])
-    return OptimizeResult(lattice.with_faces(x, faces), len(history), converged, np.asarray(history), mode, k)
+    return OptimizeResult(lattice.with_faces(x, faces), len(history), converged, np.asarray(history), mode, k,
+                          dropped)

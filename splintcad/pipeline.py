@@ -101,6 +101,7 @@ def stage_optimize(state: BuildState) -> dict:
     result = optimize(state.draft, mode=mode)
     state.lattice = result.lattice
     return {"mode": mode, "steps": result.steps, "stop": result.stop_reason,
+            "ears_dropped": result.ears_dropped,
             "before": measure(state.draft).as_dict(), "after": measure(state.lattice).as_dict()}
 
 
@@ -226,7 +227,8 @@ def _summary(name: str, state: BuildState, facts: dict) -> str:
     if name == "remesh":
         return measure(state.draft).summary()
     if name == "optimize" and "after" in facts:
-        return f"{facts['mode']}, {facts['steps']} steps ({facts['stop']}): {measure(state.lattice).summary()}"
+        return (f"{facts['mode']}, {facts['steps']} steps ({facts['stop']}), {facts['ears_dropped']} ear tips "
+                f"dropped: {measure(state.lattice).summary()}")
     return facts.get("summary", "")
 
 

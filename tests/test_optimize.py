@@ -1,4 +1,4 @@
-"""Tests of splintcad.optimize: the issue-3 targets, the stop rule, rims, determinism."""
+"""Tests of splintcad.optimize: the issue-3 targets, ear tips, the stop rule, rims, determinism."""
 
 from __future__ import annotations
 
@@ -122,36 +122,47 @@ def test_draft_is_the_papers(draft):
 def test_faithful_beats_paper_output(draft, faithful):
     m = measure(faithful.lattice)
     assert faithful.converged and faithful.mode == "faithful"
-    np.testing.assert_array_equal(faithful.lattice.faces, draft.faces)  # connectivity unchanged
+    # The paper's four targets (its own optimiser output: 30 closed, q_min 0.18, CV 0.33, 24 %).
     assert m.closed_holes <= 30
+    assert m.q_min >= 0.18
     assert m.edge_length_cv <= 0.33
     assert m.open_area_fraction >= 0.24
     check_valid(draft, faithful)
 
 
 @needs_data
-@pytest.mark.xfail(strict=True, reason=(
-    "faces[400] is an ear: corners 67, 156, 54 consecutive on the thumb-hole rim, which turns away from "
-    "the lattice everywhere but at 156 (5 deg), so three ordered points on it span a sliver or a triangle "
-    "inverted over the hole: the best non-inverted ear with its corners on the rim has q = 0.004. With "
-    "connectivity fixed and rims on the rim no rule reaches 0.18 (see optimize's 'Known limit')"))
-def test_faithful_q_min_paper_target(faithful):
-    assert measure(faithful.lattice).q_min >= 0.18
+def test_faithful_drops_the_ear_tip_and_nothing_else(draft, faithful):
+    # The paper's output has 258 nodes / 715 bars against its draft's 259 / 717: the ear tip 54
+    # (alone in faces[400] = (67, 156, 54)) and its two bars are gone, all else is kept.
+    assert faithful.ears_dropped == 1
+    np.testing.assert_array_equal(faithful.dropped_vertices, [54])
+    m = measure(faithful.lattice)
+    assert (m.vertices, m.edges, m.faces) == (258, 715, 456)
+    src = faithful.source_vertices
+    np.testing.assert_array_equal(src, np.delete(np.arange(259), 54))
+    # Same faces less the ear, same order, corners renumbered.
+    np.testing.assert_array_equal(src[faithful.lattice.faces], np.delete(draft.faces, 400, axis=0))
+    assert {67, 156} <= set(src[faithful.lattice.boundary_vertices])  # the chord's ends stay on the rim
+    kept = optimize(draft, mode="faithful", drop_ears=False)
+    assert kept.ears_dropped == 0
+    np.testing.assert_array_equal(kept.source_vertices, np.arange(259))
+    np.testing.assert_array_equal(kept.lattice.faces, draft.faces)  # off: connectivity unchanged
+    assert measure(kept.lattice).q_min < 0.01  # the ear: a sliver whatever the rim rule
 
 
 @needs_data
-def test_faithful_q_min_off_the_rim_ear(draft, faithful):
-    from splintcad.measure import triangle_quality
-
-    q = triangle_quality(faithful.lattice.vertices, faithful.lattice.faces)
-    ear = np.all(np.isin(draft.faces, draft.boundary_vertices), axis=1)
-    assert q[~ear].min() >= 0.18
+def test_faithful_deterministic_on_draft(draft, faithful):
+    again = optimize(draft, mode="faithful")
+    np.testing.assert_array_equal(again.lattice.vertices, faithful.lattice.vertices)
+    np.testing.assert_array_equal(again.lattice.faces, faithful.lattice.faces)
+    np.testing.assert_array_equal(again.dropped_vertices, faithful.dropped_vertices)
+    np.testing.assert_array_equal(again.history, faithful.history)
 
 
 @needs_data
 def test_default_targets(draft, default):
     m = measure(default.lattice)
-    assert default.converged
+    assert default.converged and default.ears_dropped == 0 and default.source_vertices is None
     assert m.closed_holes == 0
     assert m.q_min >= 0.5
     assert m.edge_length_cv <= 0.15
@@ -181,6 +192,47 @@ def test_synthetic_faithful_valid(synthetic):
     np.testing.assert_array_equal(res.lattice.faces, synthetic.faces)
     assert measure(res.lattice).q_min > measure(synthetic).q_min
     check_valid(synthetic, res)
+
+
+def with_ear(lattice: Lattice) -> Lattice:
+    """``lattice`` plus one ear: a new vertex 0 on the rim ring, in one triangle over a rim bar."""
+    a, b = lattice.boundary_edges[0]  # a -> b runs along the faces' winding
+    mid = 0.5 * (lattice.vertices[a] + lattice.vertices[b])
+    mid[:2] *= np.linalg.norm(lattice.vertices[a, :2]) / np.linalg.norm(mid[:2])  # out to the ring
+    faces = np.concatenate([lattice.faces[:7] + 1, [[b + 1, a + 1, 0]], lattice.faces[7:] + 1])
+    return Lattice(np.concatenate([[mid], lattice.vertices]), faces, lattice.bar_radius_mm, lattice.surface)
+
+
+def test_ear_tip_dropped_and_nothing_else(synthetic):
+    eared = with_ear(synthetic)
+    assert len(eared.boundary_loops) == len(synthetic.boundary_loops)
+    plain, res = optimize(synthetic, "faithful"), optimize(eared, "faithful")
+    assert plain.ears_dropped == 0 and res.ears_dropped == 1
+    np.testing.assert_array_equal(res.dropped_vertices, [0])
+    assert len(res.lattice.vertices) == len(eared.vertices) - 1
+    np.testing.assert_array_equal(res.source_vertices, np.arange(1, len(eared.vertices)))
+    # Exactly the run without the ear: same faces, positions, history.
+    np.testing.assert_array_equal(res.lattice.faces, synthetic.faces)
+    np.testing.assert_array_equal(res.lattice.vertices, plain.lattice.vertices)
+    np.testing.assert_array_equal(res.history, plain.history)
+    again = optimize(eared, "faithful")
+    np.testing.assert_array_equal(again.lattice.vertices, res.lattice.vertices)
+    # Off by flag (and by default in default mode): the ear stays.
+    assert optimize(eared, "faithful", drop_ears=False, max_steps=3).lattice.faces.shape == eared.faces.shape
+    assert DEFAULTS["faithful"].drop_ears and not DEFAULTS["default"].drop_ears
+
+
+def test_ear_tips_rules():
+    from splintcad.optimize import _ear_tips
+
+    # A strip of three triangles: its two ends are ear tips (0 and 4), the middle vertices not.
+    strip = np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4]])
+    tips, ears = _ear_tips(strip, 5)
+    np.testing.assert_array_equal(tips, [0, 4])
+    np.testing.assert_array_equal(ears, [0, 2])
+    # A lone triangle and a lone diamond (two ears on one chord) have none.
+    assert len(_ear_tips(np.array([[0, 1, 2]]), 3)[0]) == 0
+    assert len(_ear_tips(np.array([[0, 1, 2], [1, 3, 2]]), 4)[0]) == 0
 
 
 # --------------------------------------------------------------------------- rules and API
