@@ -1,16 +1,30 @@
 """The B-rep builder: a lattice becomes one CAD solid (bars fused with node spheres).
 
 Every edge becomes a cylinder (a *bar*) between its two nodes, every node a
-sphere; the union of all of them is the splint. Two routes:
+sphere; the union of all of them is the splint. Routes:
 
 * :func:`build_solid` - an OCCT B-rep (build123d ``Part``) for STEP export and
-  exact volume. OCCT's boolean cost grows faster than linearly with the number
-  of shapes in one fuse, and one fuse of a whole lattice is slow and comes out
-  broken, so the primitives are sorted by spatial bisection into small leaves
-  (``leaf_size`` primitives), each leaf is fused in a worker process, and the
-  results are fused pairwise up the bisection tree, each level's merges again
-  spread over the worker processes. Shapes cross process boundaries as BRep
-  text. The pairing order is fixed, so the same lattice gives the same solid.
+  exact volume, built one of two ways (``method``; ``"auto"`` tries them in
+  this order):
+
+  - **node hubs** (:mod:`splintcad.hubs`): every bar cut where its cross-section
+    is clear of everything else, each node's sphere fused with its bar pieces
+    (nodes too close to be kept apart fused together as a cluster), the
+    hubs fused in worker processes and sewn along the cut circles: no boolean
+    between hubs. The bar pieces' cylinders are located at their node, which
+    makes every bar-sphere intersection an exact circle for OCCT. On the
+    paper's draft it is about 25 % faster than the tree, and on our
+    faithful-optimised wrist lattice it held where all three tree attempts
+    broke (7 to 14 solids).
+  - **bisection tree**: the primitives sorted by spatial bisection into small
+    leaves (``leaf_size`` primitives), each leaf fused in a worker process,
+    the results fused pairwise up the tree, each level's merges again spread
+    over the worker processes. OCCT's boolean cost grows faster than linearly
+    with the number of shapes in one fuse, and one fuse of a whole lattice is
+    slow and comes out broken, hence the tree.
+
+  Shapes cross process boundaries as BRep text; the order of work is fixed, so
+  the same lattice gives the same solid.
 * :func:`mesh_union` - a manifold3d triangle-mesh union of the same bars. It is
   the **preview fast path** (seconds, mesh only, no CAD solid) and the
   independent check every OCCT fuse result is compared against.
@@ -297,7 +311,15 @@ def _rotations_z_to(d: np.ndarray) -> np.ndarray:
 
 
 def _manifolds(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray, segments: int) -> list:
-    """manifold3d primitives for the chosen bars and nodes, sized to the exact volumes.
+    """manifold3d primitives for the chosen bars (trimmed, see :func:`_bar_segments`) and nodes."""
+    a, d, length = _bar_segments(bars, idx_edges)
+    return _mesh_primitives(a, d, length, bars.bar_radius[idx_edges], bars.nodes[idx_nodes],
+                            bars.node_radius[idx_nodes], segments)
+
+
+def _mesh_primitives(a: np.ndarray, d: np.ndarray, length: np.ndarray, radius: np.ndarray,
+                     centres: np.ndarray, node_radius: np.ndarray, segments: int) -> list:
+    """manifold3d cylinders (start ``a``, unit direction ``d``, ``length``) and spheres, sized to the exact volumes.
 
     A polygon inscribed in a circle has less area than the circle; the bars'
     radii are scaled so the prism's cross-section equals pi r^2, and the spheres
@@ -306,18 +328,28 @@ def _manifolds(bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray, segme
     """
     import manifold3d as m3
 
-    a, d, length = _bar_segments(bars, idx_edges)
     rot = _rotations_z_to(d)
     area_fix = np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
     unit_sphere = m3.Manifold.sphere(1.0, segments)
     sphere_fix = (4.0 / 3.0 * np.pi / unit_sphere.volume()) ** (1.0 / 3.0)
     out = []
-    for i, (k, l) in enumerate(zip(idx_edges, length)):
-        cyl = m3.Manifold.cylinder(float(l), float(bars.bar_radius[k] * area_fix), -1.0, segments)
+    for i, (l, r) in enumerate(zip(length.tolist(), radius.tolist())):
+        cyl = m3.Manifold.cylinder(l, r * area_fix, -1.0, segments)
         out.append(cyl.transform(np.hstack([rot[i], a[i][:, None]])))
-    for j in idx_nodes:
-        out.append(unit_sphere.scale([float(bars.node_radius[j] * sphere_fix)] * 3).translate(bars.nodes[j].tolist()))
+    for c, r in zip(centres.tolist(), node_radius.tolist()):
+        out.append(unit_sphere.scale([r * sphere_fix] * 3).translate(c))
     return out
+
+
+def mesh_of_segments(a: np.ndarray, b: np.ndarray, radius: np.ndarray, centres: np.ndarray,
+                     node_radius: np.ndarray, segments: int = MESH_SEGMENTS):
+    """manifold3d union of cylinders from ``a`` to ``b`` (radius per row) and spheres (mm)."""
+    import manifold3d as m3
+
+    d = b - a
+    length = np.linalg.norm(d, axis=1)
+    prims = _mesh_primitives(a, d / length[:, None], length, radius, centres, node_radius, segments)
+    return m3.Manifold.batch_boolean(prims, m3.OpType.Add)
 
 
 def _mesh_union_manifold(bars: BarSet, idx_edges: np.ndarray | None = None, idx_nodes: np.ndarray | None = None,
@@ -616,7 +648,20 @@ def _bisection_order(centres: np.ndarray, leaf_size: int) -> list[np.ndarray]:
     return leaves
 
 
-def _mesh_union_volume() -> tuple[float, int]:
+def worker_pool(bars: BarSet, workers: int) -> ProcessPoolExecutor | None:
+    """A pool of ``workers`` processes that know the bars (None for 1: run here); this process knows them too."""
+    _init_worker(bars)  # the parent runs the last merges / the sewing itself
+    if workers <= 1:
+        return None
+    # fork: workers inherit the bars and the imports (spawn would re-import
+    # OCP per worker, ~1-2 s, and re-run an unguarded __main__). The pool is
+    # made before this process runs any threaded OCCT code.
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(bars,))
+
+
+def mesh_union_volume() -> tuple[float, int]:
     """(volume mm^3, connected components) of the mesh union of all the worker's bars."""
     assert _BARS is not None
     mesh = _mesh_union_manifold(_BARS)
@@ -648,21 +693,9 @@ def _fuse_tree(bars: BarSet, leaf_size: int, workers: int,
                                  round(sum(o[2] for o in out), 2)))
         return out
 
-    pool = None
     mesh_future = None
-    if workers > 1 and len(jobs) > 1:
-        # fork: workers inherit the bars and the imports (spawn would re-import
-        # OCP per worker, ~1-2 s, and re-run an unguarded __main__). The pool is
-        # made before this call runs any threaded OCCT code.
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(bars,))
-    else:
-        _init_worker(bars)
+    pool = worker_pool(bars, workers if len(jobs) > 1 else 1)
     try:
-        if pool is not None:
-            # The parent runs the last merges itself; it needs the bars too.
-            _init_worker(bars)
         breps = run(pool, jobs)
         while len(breps) > 1:
             merged_jobs, nxt_groups = [], []
@@ -675,17 +708,20 @@ def _fuse_tree(bars: BarSet, leaf_size: int, workers: int,
             if len(merged_jobs) == 1 and pool is not None and mesh_future is None:
                 # From here on one merge per level runs in this process: let an
                 # idle worker compute the final check's mesh union meanwhile.
-                mesh_future = pool.submit(_mesh_union_volume)
+                mesh_future = pool.submit(mesh_union_volume)
             tail = [breps[-1]] if len(breps) % 2 else []
             if tail:
                 nxt_groups.append(groups[-1])
             breps = run(pool, merged_jobs) + tail
             groups = nxt_groups
-        mesh = mesh_future.result() if mesh_future is not None else _mesh_union_volume()
+        mesh = mesh_future.result() if mesh_future is not None else mesh_union_volume()
     finally:
         if pool is not None:
             pool.shutdown()
     return _from_brep(breps[0][0]), mesh, timing
+
+
+METHODS = ("auto", "hubs", "tree")
 
 
 def build_solid(
@@ -693,6 +729,7 @@ def build_solid(
     bar_radius_mm: float | np.ndarray | None = None,
     node_radius_mm: float | np.ndarray | None = None,
     *,
+    method: str = "auto",
     leaf_size: int = 8,
     workers: int | None = None,
     min_edge_mm: float | None = None,
@@ -704,17 +741,25 @@ def build_solid(
         lattice: a :class:`Lattice` (cleaned by :func:`prepare_bars`) or a ready :class:`BarSet`.
         bar_radius_mm: scalar or per edge (``lattice.edges`` order); default the lattice's.
         node_radius_mm: scalar or per vertex; default 1.25 x the thickest bar at the node.
+        method: ``"hubs"`` (node hubs sewn, :mod:`splintcad.hubs`), ``"tree"``
+            (bisection tree of fuses) or ``"auto"``: hubs, and the tree if that fails.
         leaf_size: primitives per leaf of the bisection tree.
         workers: worker processes; default ``min(2, os.cpu_count())``.
         min_edge_mm, merge_tol_mm: clean-up thresholds, see :func:`prepare_bars`.
 
-    Every fuse (leaf and merge) is checked against a manifold3d union of the same
-    primitives (solid count, volume within 1 %); the final solid also by
-    ``BRepCheck_Analyzer``. A failed attempt is retried with other leaf sizes and
-    a fuzzy value; if all fail a :class:`StageError` lists what went wrong.
+    Every fuse (hub, leaf and merge) is checked against a manifold3d union of
+    the same primitives (solid count, volume within 1 %); the final solid by
+    ``BRepCheck_Analyzer``, its solid count and its volume against the mesh
+    union of all bars. A failed attempt is retried the next way (tree: other
+    leaf sizes, then a fuzzy value); if all fail a :class:`StageError` lists
+    what went wrong.
     """
     from build123d import Part
 
+    from .hubs import fuse_hubs
+
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, not {method!r}")
     t0 = time.perf_counter()
     bars = lattice if isinstance(lattice, BarSet) else prepare_bars(
         lattice, bar_radius_mm, node_radius_mm, min_edge_mm=min_edge_mm, merge_tol_mm=merge_tol_mm)
@@ -722,12 +767,23 @@ def build_solid(
         raise StageError("the lattice has no bars left after clean-up")
     workers = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     want_solids = bars.components()
-    strategies = [(leaf_size, 0.0), (max(3, leaf_size // 2), 0.0), (leaf_size + 4, 1e-4)]
+    strategies: list[tuple[str, int, float]] = []
+    if method in ("auto", "hubs"):
+        strategies.append(("hubs", 0, 0.0))
+    if method in ("auto", "tree"):
+        strategies += [("tree", leaf_size, 0.0), ("tree", max(3, leaf_size // 2), 0.0), ("tree", leaf_size + 4, 1e-4)]
     failures: list[str] = []
-    for leaf, fuzzy in strategies:
-        method = f"bisection-tree leaf={leaf} workers={workers}" + (f" fuzzy={fuzzy:g}" if fuzzy else "")
+    for how, leaf, fuzzy in strategies:
+        if how == "hubs":
+            label = f"node hubs sewn, workers={workers}"
+        else:
+            label = f"bisection-tree leaf={leaf} workers={workers}" + (f" fuzzy={fuzzy:g}" if fuzzy else "")
         try:
-            shape, (mv, mesh_parts), _timing = _fuse_tree(bars, leaf, workers, fuzzy)
+            if how == "hubs":
+                shape, vol, (mv, mesh_parts), _timing = fuse_hubs(bars, workers)
+            else:
+                shape, (mv, mesh_parts), _timing = _fuse_tree(bars, leaf, workers, fuzzy)
+                vol = volume_and_centre(shape)[0]
             if not is_valid(shape):
                 raise StageError("BRepCheck_Analyzer: the fused solid is not valid")
             solids = len(solids_of(shape))
@@ -737,14 +793,13 @@ def build_solid(
             if solids != mesh_parts:
                 raise StageError(f"{solids} solids, the mesh union has {mesh_parts} pieces "
                                  f"({want_solids} graph components)")
-            vol = volume_and_centre(shape)[0]
             if abs(vol - mv) > VOLUME_TOLERANCE * mv:
                 raise StageError(f"volume {vol:.1f} mm3 differs from the mesh union's {mv:.1f} mm3 "
                                  f"by {100 * (vol / mv - 1):+.2f} %")
         except Exception as exc:  # OCCT raises Standard_Failure, workers may die: try the next way
-            failures.append(f"{method}: {type(exc).__name__}: {exc}")
+            failures.append(f"{label}: {type(exc).__name__}: {exc}")
             continue
         part = Part(shape)
         part.label = "splint"
-        return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, method, tuple(failures))
+        return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, label, tuple(failures))
     raise StageError("could not fuse the lattice into a valid solid:\n  " + "\n  ".join(failures))

@@ -153,3 +153,74 @@ def test_bar_fuses_with_its_sphere_whatever_the_seam():
     shape = _fuse(_make_primitives(bars, np.array([0]), np.array([1])))
     vol, mv, solids = _check_against_mesh(shape, bars, np.array([0]), np.array([1]), VOLUME_TOLERANCE)
     assert solids == 1 and vol == pytest.approx(mv, rel=0.01)
+
+
+# --------------------------------------------------------------------------
+# node hubs (splintcad.hubs)
+# --------------------------------------------------------------------------
+def test_hubs_and_tree_build_the_same_solid():
+    lattice = cylinder_patch(4, 3)
+    hubs = build_solid(lattice, method="hubs", workers=1)
+    tree = build_solid(lattice, method="tree", workers=1)
+    assert hubs.method.startswith("node hubs") and tree.method.startswith("bisection-tree")
+    assert not hubs.attempts
+    assert hubs.valid and hubs.solids == 1 and hubs.part.is_valid
+    assert abs(hubs.volume_error) < 0.01
+    assert hubs.volume_mm3 == pytest.approx(tree.volume_mm3, rel=1e-4)
+
+
+def test_unknown_method_is_refused():
+    with pytest.raises(ValueError, match="method"):
+        build_solid(cylinder_patch(3, 2), method="magic")
+
+
+def _disk_clearance(bars, cut):
+    """Per cut bar: smallest gap (mm) between its cut disk and the other bars / spheres at its two nodes."""
+    from splintcad.hubs import _frames
+
+    d, seam, length = _frames(bars)
+    ang = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    gaps = []
+    for k in np.nonzero(~np.isnan(cut))[0]:
+        i, j = bars.edges[k]
+        centre = bars.nodes[i] + cut[k] * d[k]
+        other = np.cross(d[k], seam[k])
+        rim = centre + bars.bar_radius[k] * (np.cos(ang)[:, None] * seam[k] + np.sin(ang)[:, None] * other)
+        disk = np.vstack([centre, rim, 0.5 * (centre + rim)])
+        gap = np.inf
+        for v in (i, j):
+            gap = min(gap, np.linalg.norm(disk - bars.nodes[v], axis=1).min() - bars.node_radius[v])
+            for m in np.nonzero((bars.edges == v).any(axis=1))[0]:
+                if m == k:
+                    continue
+                a, b = bars.nodes[bars.edges[m]]
+                t = np.clip((disk - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+                dist = np.linalg.norm(disk - (a + t[:, None] * (b - a)), axis=1).min()
+                gap = min(gap, dist - bars.bar_radius[m])
+        gaps.append(gap)
+    return np.array(gaps)
+
+
+def test_cut_disks_are_clear_of_their_neighbours():
+    from splintcad.hubs import CLEARANCE_MM, plan_cuts
+
+    # A tight lattice (9 mm struts, some bars at small angles) and a near-regular one.
+    for lattice in (cylinder_patch(5, 4, spacing=9.0, radius=20.0), cylinder_patch(5, 4)):
+        bars = prepare_bars(lattice)
+        cut = plan_cuts(bars)
+        assert (~np.isnan(cut)).sum() > len(cut) // 2
+        assert _disk_clearance(bars, cut).min() > 0.5 * CLEARANCE_MM
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (DATA / "wrist_draft_lattice.obj").is_file(), reason="needs ../shared/data")
+def test_hubs_build_the_faithful_wrist_lattice():
+    """The paper's draft after faithful optimisation: thin triangles and 4-5 mm struts
+    near the thumb. The bisection tree broke on it (7-14 solids in all three
+    attempts); the hubs give one valid solid matching the mesh union."""
+    from splintcad.optimize import optimize
+
+    lattice = optimize(read_lattice(DATA / "wrist_draft_lattice.obj"), mode="faithful").lattice
+    res = build_solid(lattice, method="hubs")
+    assert res.valid and res.solids == 1 and res.part.is_valid
+    assert abs(res.volume_error) < 0.01

@@ -1,0 +1,346 @@
+"""Node hubs: the B-rep built node by node, then sewn (the fast route of :func:`splintcad.solid.build_solid`).
+
+Every bar is cut at its midpoint. A node's *hub* is its sphere fused with the
+halves of its bars; neighbouring hubs then meet only on the bars' midpoint
+disks, so the solid is the hubs' faces minus those disks, sewn along the
+midpoint circles: no boolean between hubs at all. Each hub fuse is small
+(a sphere and about six half bars) and the hubs are fused in parallel.
+
+Why it is fast. OCCT recognises a cylinder-sphere intersection as a circle only
+when the cylinder's axis *location* is exactly the sphere's centre (the test in
+``IntAna_QuadQuadGeo`` compares with 0.0); otherwise it walks and approximates
+a general quartic curve. A half bar's cylinder is located at its own node, so
+every bar-sphere intersection in a hub is an exact circle, and every pair of
+bars at the node (same location, equal radii) an exact pair of ellipses.
+Measured on the paper's draft lattice: a sphere-bar fuse 35 ms -> 3-14 ms, a
+whole hub 280 ms -> 150-190 ms.
+
+Clusters. Halves of different nodes must touch nowhere but at their shared
+midpoint disk. Where a lattice is too tight for that (a short bar, two bars at a
+small angle whose overlap reaches past a midpoint, a node close to another
+node's bar), the nodes involved are merged into one *cluster*: its bars between
+its own nodes stay whole and it is fused as one piece. The test is conservative
+(capsules around the bars, sampled, plus a margin), and every cluster is then
+checked: one solid per mesh-union piece, volume within 1 % of the mesh union of
+the same primitives, and exactly one planar face, a full circle, per cut bar.
+A failure raises :class:`~splintcad.errors.StageError`, and build_solid falls
+back to its bisection tree.
+
+The two halves of a cut bar share one frame (axis, seam direction), so their
+midpoint circles are the same curve with the same parameters, which the
+sewing merges exactly (1e-6 mm).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from OCP.BRep import BRep_Builder
+from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeSolid, BRepBuilderAPI_Sewing
+from OCP.BRepPrim import BRepPrim_Cylinder
+from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
+from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Plane
+from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL
+from OCP.TopExp import TopExp_Explorer
+from OCP.TopoDS import TopoDS, TopoDS_Compound, TopoDS_Shape
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from . import solid as _solid
+from .errors import StageError
+
+CLEARANCE_MM = 0.05
+"""Halves of different clusters must stay this far apart (beyond their radii)."""
+
+SEW_TOLERANCE_MM = 1e-6
+"""Sewing tolerance: the shared midpoint circles are the same curve, so tiny."""
+
+
+def _frames(bars: _solid.BarSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(unit directions p->q, seam directions, lengths) of every bar."""
+    e = bars.edges
+    d = bars.nodes[e[:, 1]] - bars.nodes[e[:, 0]]
+    length = np.linalg.norm(d, axis=1)
+    d /= length[:, None]
+    ref = np.where(np.abs(d[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    seam = np.cross(d, ref)
+    return d, seam / np.linalg.norm(seam, axis=1)[:, None], length
+
+
+def _trims(bars: _solid.BarSet) -> tuple[np.ndarray, np.ndarray]:
+    """Distances from each bar's two node centres to where its cylinder starts (see solid._bar_segments)."""
+    e, rb = bars.edges, bars.bar_radius
+    t = [_solid.BAR_END_TRIM * np.sqrt(np.maximum(bars.node_radius[e[:, i]] ** 2 - rb ** 2, 0.0)) for i in (0, 1)]
+    return t[0], t[1]
+
+
+def plan_cuts(bars: _solid.BarSet, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
+    """(k,) where to cut every bar, mm from its first node; NaN where no place is clear.
+
+    The cut disk (the bar's cross-section, radius r_k) must be clear of the node
+    spheres (distance > R + clearance from each node) and of every other bar at
+    either node. A bar of radius r_l at angle theta to bar k, from the same
+    node, meets the plane of k's disk at t tan(theta) from its centre; the two
+    are clear when t > (r_l + r_k cos(theta)) / sin(theta) (theta < 90 deg), or
+    t > r_l (theta >= 90 deg), and beyond that point the two cylinders do not
+    meet at all. The midpoint is used when it is clear, else the middle of the
+    clear stretch.
+    """
+    e, n = bars.edges, len(bars.nodes)
+    d, _, length = _frames(bars)
+    rb = bars.bar_radius
+    # Every (bar k, other bar l) pair at a shared node, as directions out of that node.
+    ends = np.concatenate([np.stack([np.arange(len(e)), np.zeros(len(e), int)], 1),
+                           np.stack([np.arange(len(e)), np.ones(len(e), int)], 1)])
+    node = e[ends[:, 0], ends[:, 1]]
+    out = np.where(ends[:, 1:] == 0, d[ends[:, 0]], -d[ends[:, 0]])
+    order = np.argsort(node, kind="stable")
+    cnt = np.bincount(node, minlength=n)
+    group_start = np.cumsum(cnt) - cnt  # where each node's bar-ends start in `order`
+    xs = np.repeat(np.arange(len(node)), cnt[node])
+    offs = np.arange(len(xs)) - np.repeat(np.cumsum(cnt[node]) - cnt[node], cnt[node])
+    ys = order[group_start[node[xs]] + offs]
+    keep = xs != ys
+    xs, ys = xs[keep], ys[keep]
+    cos = np.clip(np.einsum("ij,ij->i", out[xs], out[ys]), -1.0, 1.0)
+    sin = np.sqrt(1.0 - cos ** 2)
+    rk, rl = rb[ends[xs, 0]], rb[ends[ys, 0]]
+    with np.errstate(divide="ignore"):
+        need = np.where(cos > 0, (rl + rk * cos) / np.maximum(sin, 1e-12), rl)
+    # Clear distance from each bar-end's node: the sphere and every other bar there.
+    clear = bars.node_radius[node] + clearance_mm
+    np.maximum.at(clear, xs, need + clearance_mm)
+    lo = clear[: len(e)]
+    hi = length - clear[len(e):]
+    mid = 0.5 * length
+    cut = np.where((lo <= mid) & (mid <= hi), mid, 0.5 * (lo + hi))
+    return np.where(lo < hi, cut, np.nan)
+
+
+def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
+    """(n,) cluster label of every node: nodes whose pieces may touch share a label.
+
+    A bar without a clear cut joins its two nodes. Then the pieces (a bar's part
+    on either side of its cut, owned by that side's node) and the spheres are
+    sampled along their axes every ``s`` mm; two samples of primitives owned by
+    different nodes closer than ``r_a + r_b + clearance + s`` join their owners
+    (capsules contain the cylinders and the sampling error is at most ``s``,
+    so no contact is missed). Pairs of bars sharing a node, and a sphere with
+    its own bars, are exempt: :func:`plan_cuts` keeps those apart exactly.
+    """
+    e, n = bars.edges, len(bars.nodes)
+    t0, t1 = _trims(bars)
+    d, _, length = _frames(bars)
+    p, q = bars.nodes[e[:, 0]], bars.nodes[e[:, 1]]
+    whole = np.isnan(cut)
+    c = np.where(whole, 0.5 * length, cut)
+    s = 0.25 * float(bars.bar_radius.min())
+    # Piece h of bar k: h = 2k (at node e[k,0]) from p + t0 d to the cut, h = 2k + 1 from the cut to q - t1 d.
+    at_cut = p + c[:, None] * d
+    a = np.stack([p + t0[:, None] * d, at_cut], axis=1).reshape(-1, 3)
+    b = np.stack([at_cut, q - t1[:, None] * d], axis=1).reshape(-1, 3)
+    counts = np.maximum(2, np.ceil(np.linalg.norm(b - a, axis=1) / s).astype(int) + 1)
+    piece = np.repeat(np.arange(len(a)), counts)
+    first = np.repeat(np.cumsum(counts) - counts, counts)
+    frac = (np.arange(counts.sum()) - first) / np.repeat(counts - 1, counts)
+    pts = np.vstack([a[piece] + frac[:, None] * (b - a)[piece], bars.nodes])
+    owner = np.concatenate([e.ravel()[piece], np.arange(n)])
+    radius = np.concatenate([np.repeat(bars.bar_radius, 2)[piece], bars.node_radius])
+    bar_of = np.concatenate([piece // 2, np.full(n, -1)])
+    pairs = cKDTree(pts).query_pairs(2 * float(radius.max()) + clearance_mm + s, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    ends_i = np.where(bar_of[i, None] >= 0, e[np.maximum(bar_of[i], 0)], owner[i, None])  # a sphere: its node
+    ends_j = np.where(bar_of[j, None] >= 0, e[np.maximum(bar_of[j], 0)], owner[j, None])
+    share = (ends_i[:, :, None] == ends_j[:, None, :]).any(axis=(1, 2))
+    dist = np.linalg.norm(pts[i] - pts[j], axis=1)
+    touch = (dist < radius[i] + radius[j] + clearance_mm + s) & (owner[i] != owner[j]) & ~share
+    links = np.vstack([np.stack([owner[i[touch]], owner[j[touch]]], 1), e[whole]])
+    g = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
+    return connected_components(g, directed=False)[1]
+
+
+# --------------------------------------------------------------------------
+# one cluster (runs in a worker process; the bars are solid._BARS)
+# --------------------------------------------------------------------------
+_CACHE: dict = {}
+
+
+def _geometry(bars: _solid.BarSet) -> dict:
+    """Per-bar frames and trims and per-node sphere frames, computed once per process."""
+    if _CACHE.get("bars") is not bars:
+        d, seam, length = _frames(bars)
+        t0, t1 = _trims(bars)
+        _CACHE.update(bars=bars, d=d, seam=seam, length=length, t0=t0, t1=t1,
+                      sphere=_solid._sphere_frames(bars))
+    return _CACHE
+
+
+def _cylinder(centre: np.ndarray, direction: np.ndarray, seam: np.ndarray, radius: float,
+              v0: float, v1: float) -> TopoDS_Shape:
+    """Solid cylinder whose axis is *located at* ``centre`` (see the module docstring), axial extent v0..v1 mm."""
+    prim = BRepPrim_Cylinder(gp_Ax2(gp_Pnt(*centre.tolist()), gp_Dir(*direction.tolist()), gp_Dir(*seam.tolist())),
+                             float(radius), float(v1))
+    prim.VMin(float(v0))
+    prim.VMax(float(v1))
+    return BRepBuilderAPI_MakeSolid(prim.Shell()).Solid()
+
+
+def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray):
+    """OCCT primitives of a cluster, the same primitives as segments for the mesh check, and the cut-bar count."""
+    g = _geometry(bars)
+    e = bars.edges
+    inside = np.zeros(len(bars.nodes), bool)
+    inside[nodes] = True
+    at = np.nonzero(inside[e[:, 0]] | inside[e[:, 1]])[0]
+    shapes, seg_a, seg_b, seg_r = [], [], [], []
+    for k in at.tolist():
+        i, j = e[k]
+        d, seam, length, t0, t1 = g["d"][k], g["seam"][k], g["length"][k], g["t0"][k], g["t1"][k]
+        p, q = bars.nodes[i], bars.nodes[j]
+        if inside[i]:  # whole bar (both ends inside) or the piece at i
+            v1 = length - t1 if inside[j] else cut[k]
+            shapes.append(_cylinder(p, d, seam, bars.bar_radius[k], t0, v1))
+            seg_a.append(p + t0 * d), seg_b.append(p + v1 * d)
+        else:  # the piece at j, same axis direction and seam as the piece at i
+            shapes.append(_cylinder(q, d, seam, bars.bar_radius[k], cut[k] - length, -t1))
+            seg_a.append(q + (cut[k] - length) * d), seg_b.append(q - t1 * d)
+        seg_r.append(bars.bar_radius[k])
+    for v in nodes.tolist():
+        f = g["sphere"][v]
+        shapes.append(BRepPrimAPI_MakeSphere(gp_Ax2(gp_Pnt(*bars.nodes[v].tolist()), gp_Dir(*f[0].tolist()),
+                                                    gp_Dir(*f[1].tolist())), float(bars.node_radius[v])).Shape())
+    cut = int((inside[e[at, 0]] != inside[e[at, 1]]).sum())
+    return shapes, (np.array(seg_a), np.array(seg_b), np.array(seg_r)), cut
+
+
+def _faces(shape: TopoDS_Shape) -> list:
+    ex, out = TopExp_Explorer(shape, TopAbs_FACE), []
+    while ex.More():
+        out.append(TopoDS.Face_s(ex.Current()))
+        ex.Next()
+    return out
+
+
+def _is_disk(face) -> bool:
+    """A planar face bounded by one full circle (a midpoint disk left whole)."""
+    if BRepAdaptor_Surface(face).GetType() != GeomAbs_Plane:
+        return False
+    ex, edges = TopExp_Explorer(face, TopAbs_EDGE), []
+    while ex.More():
+        edges.append(TopoDS.Edge_s(ex.Current()))
+        ex.Next()
+    return len(edges) == 1 and BRepAdaptor_Curve(edges[0]).GetType() == GeomAbs_Circle
+
+
+def run_cluster(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, float, float]:
+    """Worker: fuse one cluster (its nodes, every bar's cut) and check it; return (BRep text, volume mm^3,
+    mesh-union volume mm^3)."""
+    bars = _solid._BARS
+    assert bars is not None
+    nodes, cuts = job
+    shapes, (a, b, r), cut = _cluster_parts(bars, nodes, cuts)
+    mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes])
+    mv, pieces = mesh.volume(), len(mesh.decompose())
+    # One batched fuse; a multi-node cluster whose batched fuse comes out broken
+    # (the faithful wrist lattice: 45 primitives, 37 solids) is fused one
+    # primitive at a time instead, which held there.
+    for attempt in ("batched", "one by one"):
+        if attempt == "batched":
+            shape = _solid._fuse(shapes)
+        else:
+            shape = shapes[0]
+            for nxt in shapes[1:]:
+                shape = _solid._fuse([shape, nxt])
+        vol = _solid.volume_and_centre(shape)[0]
+        solids = len(_solid.solids_of(shape))
+        if solids == pieces and abs(vol - mv) <= _solid.VOLUME_TOLERANCE * mv:
+            break
+        if len(nodes) == 1:  # a single hub is one fuse of primitives around one node: no second way
+            attempt = "one by one"
+        if attempt == "one by one":
+            raise StageError(f"hub of nodes {nodes.tolist()}: {solids} solids ({pieces} expected), "
+                             f"volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3")
+    planar = [f for f in _faces(shape) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
+    if len(planar) != cut or not all(_is_disk(f) for f in planar):
+        raise StageError(f"hub of nodes {nodes.tolist()}: {len(planar)} planar faces for {cut} cut bars "
+                         "(a midpoint disk is not whole: the cluster plan missed a contact)")
+    return _solid._to_brep(shape), vol, mv
+
+
+# --------------------------------------------------------------------------
+# all clusters, sewn
+# --------------------------------------------------------------------------
+def sew_clusters(shapes: list[TopoDS_Shape]) -> tuple[TopoDS_Shape, float]:
+    """Sew the clusters' faces, midpoint disks left out, into closed shells, one solid each.
+
+    Returns a compound of the solids (one per shell) and its volume
+    (mm^3). Raises :class:`StageError` when an edge stays free or is shared by
+    more than two faces.
+    """
+    sew = BRepBuilderAPI_Sewing(SEW_TOLERANCE_MM)
+    for shape in shapes:
+        for f in _faces(shape):
+            if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane:
+                sew.Add(f)
+    sew.Perform()
+    if sew.NbFreeEdges() or sew.NbMultipleEdges():
+        raise StageError(f"sewing the hubs left {sew.NbFreeEdges()} free and {sew.NbMultipleEdges()} "
+                         "multiple edges")
+    ex, solids, total = TopExp_Explorer(sew.SewedShape(), TopAbs_SHELL), [], 0.0
+    while ex.More():
+        sol = BRepBuilderAPI_MakeSolid(TopoDS.Shell_s(ex.Current())).Solid()
+        vol = _solid.volume_and_centre(sol)[0]
+        # Hub faces keep their outward orientation; a shell sewn the other way round has negative volume.
+        solids.append(sol if vol > 0 else sol.Reversed())
+        total += abs(vol)
+        ex.Next()
+    # A compound even for one solid, like a fuse result (build123d's Part wants one).
+    comp = TopoDS_Compound()
+    builder = BRep_Builder()
+    builder.MakeCompound(comp)
+    for sol in solids:
+        builder.Add(comp, sol)
+    return comp, total
+
+
+def fuse_hubs(bars: _solid.BarSet, workers: int) -> tuple[TopoDS_Shape, float, tuple[float, int], dict]:
+    """The solid of all bars by clusters of node hubs, sewn.
+
+    Returns (shape, its volume mm^3, (mesh-union volume mm^3, mesh-union pieces), timings).
+    Clusters are fused in ``workers`` processes, in a fixed order (deterministic);
+    one worker computes the mesh union of everything for the final check meanwhile.
+    """
+    import time
+
+    t = time.perf_counter()
+    cut = plan_cuts(bars)
+    label = plan_clusters(bars, cut)
+    order = np.argsort(label, kind="stable")
+    clusters = [(c, cut) for c in np.split(order, np.cumsum(np.bincount(label))[:-1])]
+    timing = {"clusters": len(clusters), "largest_cluster": int(np.bincount(label).max()),
+              "plan_s": round(time.perf_counter() - t, 2)}
+    pool = _solid.worker_pool(bars, workers)
+    try:
+        t = time.perf_counter()
+        if pool is None:
+            parts = [run_cluster(c) for c in clusters]
+            mesh = _solid.mesh_union_volume()
+        else:
+            mesh_future = pool.submit(_solid.mesh_union_volume)
+            # Largest clusters first, so a big one does not finish last alone; sewn in plan order.
+            big_first = sorted(range(len(clusters)), key=lambda c: -len(clusters[c][0]))
+            done = pool.map(run_cluster, [clusters[c] for c in big_first], chunksize=1)
+            parts = [None] * len(clusters)
+            for c, part in zip(big_first, done):
+                parts[c] = part
+            mesh = mesh_future.result()
+        timing["hubs_s"] = round(time.perf_counter() - t, 2)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    t = time.perf_counter()
+    shape, volume = sew_clusters([_solid._from_brep(p[0]) for p in parts])
+    timing["sew_s"] = round(time.perf_counter() - t, 2)
+    return shape, volume, mesh, timing
