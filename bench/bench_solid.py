@@ -1,9 +1,10 @@
-"""Benchmark: OCCT B-rep fuse (build_solid) vs manifold3d mesh union of the same bars.
+"""Benchmark: OCCT B-rep (build_solid, node hubs and bisection tree) vs manifold3d mesh union of the same bars.
 
-Prints, per lattice size, the median wall time of both over ``--repeats`` runs
-made in the same process one after the other, and their ratio.
+Prints, per lattice size and method, the median wall time over ``--repeats``
+runs made in the same process one after the other, the manifold3d union's
+median from the same runs, and the ratio.
 
-    .venv/bin/python bench/bench_solid.py --sizes 200 700 --repeats 3
+    .venv/bin/python bench/bench_solid.py --sizes 200 700 --repeats 3 --methods hubs tree
 
 Size 700 is the paper's draft (/work/shared/data or ../shared/data) when it is
 present; other sizes are staggered-triangle patches of a half cylinder at 13 mm
@@ -43,24 +44,37 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[200, 700, 2000, 5000])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--methods", nargs="+", default=["hubs", "tree"], choices=["hubs", "tree", "auto"])
     args = ap.parse_args()
-    print(f"{'lattice':>15} {'edges':>6} {'bars':>5} {'occt s':>8} {'manifold s':>10} {'ratio':>6} "
+    print(f"{'lattice':>15} {'edges':>6} {'bars':>5} {'method':>6} {'occt s':>8} {'manifold s':>10} {'ratio':>6} "
           f"{'vol diff %':>10} {'solids':>6} valid")
     for size in args.sizes:
         name, lattice = lattice_for(size)
         bars = prepare_bars(lattice)
-        t_occt, t_mesh = [], []
+        t_occt: dict[str, list[float]] = {m: [] for m in args.methods}
+        t_mesh, res = [], {}
         for _ in range(args.repeats):
             t = time.perf_counter()
             mesh = mesh_union(bars)
             t_mesh.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            res = build_solid(bars, workers=args.workers)
-            t_occt.append(time.perf_counter() - t)
-        occt, man = statistics.median(t_occt), statistics.median(t_mesh)
-        print(f"{name:>15} {len(lattice.edges):>6} {len(bars.edges):>5} {occt:>8.1f} {man:>10.2f} "
-              f"{occt / man:>6.1f} {100 * (res.volume_mm3 / mesh.volume - 1):>10.3f} {res.solids:>6} "
-              f"{res.valid}  [{res.method}; runs occt {', '.join(f'{x:.1f}' for x in t_occt)}]", flush=True)
+            for m in args.methods:
+                t = time.perf_counter()
+                try:
+                    res[m] = build_solid(bars, method=m, workers=args.workers)
+                except Exception as exc:  # report a failed method, go on with the others
+                    res[m] = exc
+                t_occt[m].append(time.perf_counter() - t)
+        man = statistics.median(t_mesh)
+        for m in args.methods:
+            occt, r = statistics.median(t_occt[m]), res[m]
+            runs = ", ".join(f"{x:.1f}" for x in t_occt[m])
+            if isinstance(r, Exception):
+                print(f"{name:>15} {len(lattice.edges):>6} {len(bars.edges):>5} {m:>6} {occt:>8.1f} {man:>10.2f} "
+                      f"{occt / man:>6.1f}  FAILED: {str(r).splitlines()[0]}", flush=True)
+                continue
+            print(f"{name:>15} {len(lattice.edges):>6} {len(bars.edges):>5} {m:>6} {occt:>8.1f} {man:>10.2f} "
+                  f"{occt / man:>6.1f} {100 * (r.volume_mm3 / mesh.volume - 1):>10.3f} {r.solids:>6} "
+                  f"{r.valid}  [{r.method}; runs {runs}]", flush=True)
 
 
 if __name__ == "__main__":

@@ -87,7 +87,9 @@ def test_stl_not_watertight_raises(tmp_path):
 
 
 def test_3mf(part, tmp_path):
-    path = export_3mf(part, tmp_path / "splint.3mf", deflection_mm=0.05)
+    # With the default 30 deg angular limit both B-rep routes came out 0.9-1.0 % short
+    # (faceting of 2 mm bars), at the tolerance; 10 deg measures the mesh, not the facets.
+    path = export_3mf(part, tmp_path / "splint.3mf", deflection_mm=0.05, angular_deflection_deg=10.0)
     scene = trimesh.load(path)
     mesh = trimesh.util.concatenate(list(scene.geometry.values()))
     assert mesh.volume == pytest.approx(part.volume, rel=0.01)
