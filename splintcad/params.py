@@ -63,7 +63,8 @@ class DesignParams:
     Lattice:
         spacing_mm: wanted strut length of the lattice.
         optimizer: ``default`` (best measures), ``faithful`` (the paper's
-            scheme, connectivity unchanged) or ``off``.
+            scheme, connectivity unchanged but for ear tips, rim vertices in one
+            triangle, dropped as in the paper's output) or ``off``.
     Solid and output:
         node_radius_mm: node sphere radius; ``None`` = ``node_radius_factor * bar_radius_mm``.
         node_radius_factor: see above.

@@ -175,7 +175,7 @@ def make_splint(
         params: design parameters: ``split_angle_deg``, ``split_gap_mm``,
             ``holders_per_side``, ``holder``, ``node_radius``, ``density_g_cm3``.
         solid: a ready :class:`splintcad.solid.SolidResult` of this lattice, to
-            skip :func:`build_solid` (the slow step: minutes on a wrist lattice).
+            skip :func:`build_solid` (the slow step: about half a minute on a wrist lattice).
         holder_kwargs: extra template parameters (e.g. ``{"width_mm": 18}``).
         check_intersection: also compute the common volume of the two parts
             (about 1 s; 0 for a correct split).
