@@ -1,34 +1,36 @@
-"""Node hubs: the B-rep built node by node, then sewn (the fast route of :func:`splintcad.solid.build_solid`).
+"""Node hubs: the B-rep built node by node, then sewn (the first route of :func:`splintcad.solid.build_solid`).
 
-Every bar is cut at its midpoint. A node's *hub* is its sphere fused with the
-halves of its bars; neighbouring hubs then meet only on the bars' midpoint
-disks, so the solid is the hubs' faces minus those disks, sewn along the
-midpoint circles: no boolean between hubs at all. Each hub fuse is small
-(a sphere and about six half bars) and the hubs are fused in parallel.
+Every bar is cut once, where its cross-section disk is clear of everything
+else (its midpoint when that is clear, :func:`plan_cuts`). A node's *hub* is
+its sphere fused with its bars' pieces on its side of the cuts; neighbouring
+hubs then meet only on the cut disks, so the solid is the hubs' faces minus
+those disks, sewn along the cut circles: no boolean between hubs at all. Each
+hub fuse is small (a sphere and about six bar pieces) and the hubs are fused in
+parallel.
 
 Why it is fast. OCCT recognises a cylinder-sphere intersection as a circle only
 when the cylinder's axis *location* is exactly the sphere's centre (the test in
 ``IntAna_QuadQuadGeo`` compares with 0.0); otherwise it walks and approximates
-a general quartic curve. A half bar's cylinder is located at its own node, so
+a general quartic curve. A bar piece's cylinder is located at its own node, so
 every bar-sphere intersection in a hub is an exact circle, and every pair of
 bars at the node (same location, equal radii) an exact pair of ellipses.
 Measured on the paper's draft lattice: a sphere-bar fuse 35 ms -> 3-14 ms, a
-whole hub 280 ms -> 150-190 ms.
+whole hub 280 ms -> 150-190 ms, the lattice 50 s -> 36 s (bench/bench_solid.py).
 
-Clusters. Halves of different nodes must touch nowhere but at their shared
-midpoint disk. Where a lattice is too tight for that (a short bar, two bars at a
-small angle whose overlap reaches past a midpoint, a node close to another
-node's bar), the nodes involved are merged into one *cluster*: its bars between
-its own nodes stay whole and it is fused as one piece. The test is conservative
+Clusters. Pieces of different nodes must touch nowhere but at their shared
+cut disk. Where a lattice is too tight for that (a bar with no clear place to
+cut, a node close to another node's bar), the nodes involved are merged into
+one *cluster* (:func:`plan_clusters`): its bars between its own nodes stay
+whole and it is fused as one piece. The contact test is conservative
 (capsules around the bars, sampled, plus a margin), and every cluster is then
 checked: one solid per mesh-union piece, volume within 1 % of the mesh union of
 the same primitives, and exactly one planar face, a full circle, per cut bar.
 A failure raises :class:`~splintcad.errors.StageError`, and build_solid falls
 back to its bisection tree.
 
-The two halves of a cut bar share one frame (axis, seam direction), so their
-midpoint circles are the same curve with the same parameters, which the
-sewing merges exactly (1e-6 mm).
+The two pieces of a cut bar share one frame (axis, seam direction), so their
+cut circles are the same curve with the same parameters, which the sewing
+merges exactly (1e-6 mm).
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ CLEARANCE_MM = 0.05
 """Halves of different clusters must stay this far apart (beyond their radii)."""
 
 SEW_TOLERANCE_MM = 1e-6
-"""Sewing tolerance: the shared midpoint circles are the same curve, so tiny."""
+"""Sewing tolerance: the shared cut circles are the same curve, so tiny."""
 
 
 def _frames(bars: _solid.BarSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -224,7 +226,7 @@ def _faces(shape: TopoDS_Shape) -> list:
 
 
 def _is_disk(face) -> bool:
-    """A planar face bounded by one full circle (a midpoint disk left whole)."""
+    """A planar face bounded by one full circle (a cut disk left whole)."""
     if BRepAdaptor_Surface(face).GetType() != GeomAbs_Plane:
         return False
     ex, edges = TopExp_Explorer(face, TopAbs_EDGE), []
@@ -265,7 +267,7 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, float, float
     planar = [f for f in _faces(shape) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
     if len(planar) != cut or not all(_is_disk(f) for f in planar):
         raise StageError(f"hub of nodes {nodes.tolist()}: {len(planar)} planar faces for {cut} cut bars "
-                         "(a midpoint disk is not whole: the cluster plan missed a contact)")
+                         "(a cut disk is not whole: the cluster plan missed a contact)")
     return _solid._to_brep(shape), vol, mv
 
 
@@ -273,7 +275,7 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, float, float
 # all clusters, sewn
 # --------------------------------------------------------------------------
 def sew_clusters(shapes: list[TopoDS_Shape]) -> tuple[TopoDS_Shape, float]:
-    """Sew the clusters' faces, midpoint disks left out, into closed shells, one solid each.
+    """Sew the clusters' faces, cut disks left out, into closed shells, one solid each.
 
     Returns a compound of the solids (one per shell) and its volume
     (mm^3). Raises :class:`StageError` when an edge stays free or is shared by
