@@ -104,13 +104,14 @@ def brep_mesh(shape) -> tuple[np.ndarray, np.ndarray]:
     """
     from OCP.BRep import BRep_Tool
     from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_REVERSED
-    from OCP.TopExp import TopExp, TopExp_Explorer
+    from OCP.TopExp import TopExp
     from OCP.TopLoc import TopLoc_Location
-    from OCP.TopoDS import TopoDS
     from OCP.TopTools import TopTools_IndexedMapOfShape
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
+
+    from .solid import subshapes
 
     edge_ids = TopTools_IndexedMapOfShape()
     TopExp.MapShapes_s(shape, TopAbs_EDGE, edge_ids)
@@ -119,10 +120,7 @@ def brep_mesh(shape) -> tuple[np.ndarray, np.ndarray]:
     triangles: list[np.ndarray] = []
     n_global = 0
     corners: list[np.ndarray] = []  # global ids at the ends of edge polygons (B-rep vertices)
-    faces = TopExp_Explorer(shape, TopAbs_FACE)
-    while faces.More():
-        face = TopoDS.Face_s(faces.Current())
-        faces.Next()
+    for face in subshapes(shape, TopAbs_FACE):
         loc = TopLoc_Location()
         tri = BRep_Tool.Triangulation_s(face, loc)
         if tri is None:
@@ -131,10 +129,7 @@ def brep_mesh(shape) -> tuple[np.ndarray, np.ndarray]:
         xyz = np.array([tri.Node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)])
         local_to_global = np.full(len(xyz), -1, dtype=np.int64)
         seam_nodes: list[np.ndarray] = []
-        edges = TopExp_Explorer(face, TopAbs_EDGE)
-        while edges.More():
-            edge = TopoDS.Edge_s(edges.Current())
-            edges.Next()
+        for edge in subshapes(face, TopAbs_EDGE):
             poly = BRep_Tool.PolygonOnTriangulation_s(edge, tri, loc)
             if poly is None:
                 raise StageError("an edge has no polygon on its face's triangulation")

@@ -44,8 +44,7 @@ from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
 from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Plane
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL
-from OCP.TopExp import TopExp_Explorer
-from OCP.TopoDS import TopoDS, TopoDS_Compound, TopoDS_Shape
+from OCP.TopoDS import TopoDS_Compound, TopoDS_Shape
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -69,13 +68,6 @@ def _frames(bars: _solid.BarSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ref = np.where(np.abs(d[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     seam = np.cross(d, ref)
     return d, seam / np.linalg.norm(seam, axis=1)[:, None], length
-
-
-def _trims(bars: _solid.BarSet) -> tuple[np.ndarray, np.ndarray]:
-    """Distances from each bar's two node centres to where its cylinder starts (see solid._bar_segments)."""
-    e, rb = bars.edges, bars.bar_radius
-    t = [_solid.BAR_END_TRIM * np.sqrt(np.maximum(bars.node_radius[e[:, i]] ** 2 - rb ** 2, 0.0)) for i in (0, 1)]
-    return t[0], t[1]
 
 
 def plan_cuts(bars: _solid.BarSet, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
@@ -133,7 +125,7 @@ def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CL
     its own bars, are exempt: :func:`plan_cuts` keeps those apart exactly.
     """
     e, n = bars.edges, len(bars.nodes)
-    t0, t1 = _trims(bars)
+    t0, t1 = _solid.bar_trims(bars)
     d, _, length = _frames(bars)
     p, q = bars.nodes[e[:, 0]], bars.nodes[e[:, 1]]
     whole = np.isnan(cut)
@@ -173,7 +165,7 @@ def _geometry(bars: _solid.BarSet) -> dict:
     """Per-bar frames and trims and per-node sphere frames, computed once per process."""
     if _CACHE.get("bars") is not bars:
         d, seam, length = _frames(bars)
-        t0, t1 = _trims(bars)
+        t0, t1 = _solid.bar_trims(bars)
         _CACHE.update(bars=bars, d=d, seam=seam, length=length, t0=t0, t1=t1,
                       sphere=_solid._sphere_frames(bars))
     return _CACHE
@@ -217,22 +209,11 @@ def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray):
     return shapes, (np.array(seg_a), np.array(seg_b), np.array(seg_r)), cut
 
 
-def _faces(shape: TopoDS_Shape) -> list:
-    ex, out = TopExp_Explorer(shape, TopAbs_FACE), []
-    while ex.More():
-        out.append(TopoDS.Face_s(ex.Current()))
-        ex.Next()
-    return out
-
-
 def _is_disk(face) -> bool:
     """A planar face bounded by one full circle (a cut disk left whole)."""
     if BRepAdaptor_Surface(face).GetType() != GeomAbs_Plane:
         return False
-    ex, edges = TopExp_Explorer(face, TopAbs_EDGE), []
-    while ex.More():
-        edges.append(TopoDS.Edge_s(ex.Current()))
-        ex.Next()
+    edges = _solid.subshapes(face, TopAbs_EDGE)
     return len(edges) == 1 and BRepAdaptor_Curve(edges[0]).GetType() == GeomAbs_Circle
 
 
@@ -247,24 +228,22 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, float, float
     mv, pieces = mesh.volume(), len(mesh.decompose())
     # One batched fuse; a multi-node cluster whose batched fuse comes out broken
     # (the faithful wrist lattice: 45 primitives, 37 solids) is fused one
-    # primitive at a time instead, which held there.
-    for attempt in ("batched", "one by one"):
-        if attempt == "batched":
-            shape = _solid._fuse(shapes)
-        else:
-            shape = shapes[0]
-            for nxt in shapes[1:]:
-                shape = _solid._fuse([shape, nxt])
-        vol = _solid.volume_and_centre(shape)[0]
-        solids = len(_solid.solids_of(shape))
-        if solids == pieces and abs(vol - mv) <= _solid.VOLUME_TOLERANCE * mv:
-            break
-        if len(nodes) == 1:  # a single hub is one fuse of primitives around one node: no second way
-            attempt = "one by one"
-        if attempt == "one by one":
-            raise StageError(f"hub of nodes {nodes.tolist()}: {solids} solids ({pieces} expected), "
-                             f"volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3")
-    planar = [f for f in _faces(shape) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
+    # primitive at a time instead, which held there. A single hub has no second way.
+    def fused_right(shape: TopoDS_Shape) -> tuple[bool, float, int]:
+        vol, solids = _solid.volume_and_centre(shape)[0], len(_solid.solids_of(shape))
+        return solids == pieces and abs(vol - mv) <= _solid.VOLUME_TOLERANCE * mv, vol, solids
+
+    shape = _solid._fuse(shapes)
+    ok, vol, solids = fused_right(shape)
+    if not ok and len(nodes) > 1:
+        shape = shapes[0]
+        for nxt in shapes[1:]:
+            shape = _solid._fuse([shape, nxt])
+        ok, vol, solids = fused_right(shape)
+    if not ok:
+        raise StageError(f"hub of nodes {nodes.tolist()}: {solids} solids ({pieces} expected), "
+                         f"volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3")
+    planar = [f for f in _solid.subshapes(shape, TopAbs_FACE) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
     if len(planar) != cut or not all(_is_disk(f) for f in planar):
         raise StageError(f"hub of nodes {nodes.tolist()}: {len(planar)} planar faces for {cut} cut bars "
                          "(a cut disk is not whole: the cluster plan missed a contact)")
@@ -283,21 +262,20 @@ def sew_clusters(shapes: list[TopoDS_Shape]) -> tuple[TopoDS_Shape, float]:
     """
     sew = BRepBuilderAPI_Sewing(SEW_TOLERANCE_MM)
     for shape in shapes:
-        for f in _faces(shape):
+        for f in _solid.subshapes(shape, TopAbs_FACE):
             if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane:
                 sew.Add(f)
     sew.Perform()
     if sew.NbFreeEdges() or sew.NbMultipleEdges():
         raise StageError(f"sewing the hubs left {sew.NbFreeEdges()} free and {sew.NbMultipleEdges()} "
                          "multiple edges")
-    ex, solids, total = TopExp_Explorer(sew.SewedShape(), TopAbs_SHELL), [], 0.0
-    while ex.More():
-        sol = BRepBuilderAPI_MakeSolid(TopoDS.Shell_s(ex.Current())).Solid()
+    solids, total = [], 0.0
+    for shell in _solid.subshapes(sew.SewedShape(), TopAbs_SHELL):
+        sol = BRepBuilderAPI_MakeSolid(shell).Solid()
         vol = _solid.volume_and_centre(sol)[0]
         # Hub faces keep their outward orientation; a shell sewn the other way round has negative volume.
         solids.append(sol if vol > 0 else sol.Reversed())
         total += abs(vol)
-        ex.Next()
     # A compound even for one solid, like a fuse result (build123d's Part wants one).
     comp = TopoDS_Compound()
     builder = BRep_Builder()

@@ -74,7 +74,7 @@ from OCP.BRepPrimAPI import BRepPrimAPI_MakeCylinder, BRepPrimAPI_MakeSphere
 from OCP.BRepTools import BRepTools
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
 from OCP.GProp import GProp_GProps
-from OCP.TopAbs import TopAbs_SOLID
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID
 from OCP.TopExp import TopExp_Explorer
 from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
@@ -287,10 +287,17 @@ def _bar_segments(bars: BarSet, idx_edges: np.ndarray) -> tuple[np.ndarray, np.n
     d = q - p
     full = np.linalg.norm(d, axis=1)
     d = d / full[:, None]
-    rb = bars.bar_radius[idx_edges]
-    t0 = BAR_END_TRIM * np.sqrt(np.maximum(bars.node_radius[e[:, 0]] ** 2 - rb ** 2, 0.0))
-    t1 = BAR_END_TRIM * np.sqrt(np.maximum(bars.node_radius[e[:, 1]] ** 2 - rb ** 2, 0.0))
+    t0, t1 = bar_trims(bars, idx_edges)
     return p + t0[:, None] * d, d, full - t0 - t1
+
+
+def bar_trims(bars: BarSet, idx_edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (mm) from the chosen bars' first and second node centres to where
+    their cylinders start: ``BAR_END_TRIM * sqrt(R^2 - r^2)`` (see :func:`_bar_segments`)."""
+    idx = np.arange(len(bars.edges)) if idx_edges is None else idx_edges
+    e, rb = bars.edges[idx], bars.bar_radius[idx]
+    t0, t1 = (BAR_END_TRIM * np.sqrt(np.maximum(bars.node_radius[e[:, i]] ** 2 - rb ** 2, 0.0)) for i in (0, 1))
+    return t0, t1
 
 
 # --------------------------------------------------------------------------
@@ -402,13 +409,24 @@ def _from_brep(data: bytes) -> TopoDS_Shape:
     return shape
 
 
-def solids_of(shape: TopoDS_Shape) -> list[TopoDS_Shape]:
-    """The solids of a shape, in OCCT's (deterministic) traversal order."""
-    ex, out = TopExp_Explorer(shape, TopAbs_SOLID), []
+_DOWNCAST = {TopAbs_SOLID: TopoDS.Solid_s, TopAbs_SHELL: TopoDS.Shell_s, TopAbs_FACE: TopoDS.Face_s,
+             TopAbs_EDGE: TopoDS.Edge_s}
+
+
+def subshapes(shape: TopoDS_Shape, kind) -> list:
+    """The sub-shapes of one kind (``TopAbs_SOLID``, ``_SHELL``, ``_FACE`` or ``_EDGE``),
+    downcast, in OCCT's (deterministic) traversal order."""
+    cast = _DOWNCAST[kind]
+    ex, out = TopExp_Explorer(shape, kind), []
     while ex.More():
-        out.append(TopoDS.Solid_s(ex.Current()))
+        out.append(cast(ex.Current()))
         ex.Next()
     return out
+
+
+def solids_of(shape: TopoDS_Shape) -> list[TopoDS_Shape]:
+    """The solids of a shape, in OCCT's (deterministic) traversal order."""
+    return subshapes(shape, TopAbs_SOLID)
 
 
 def volume_and_centre(shape: TopoDS_Shape) -> tuple[float, np.ndarray]:

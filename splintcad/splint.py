@@ -311,14 +311,10 @@ def _closed(shape) -> bool:
     """Every shell of the shape is closed (BRep_Tool's IsClosed on each shell)."""
     from OCP.BRep import BRep_Tool
     from OCP.TopAbs import TopAbs_SHELL
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
 
-    ex, ok = TopExp_Explorer(shape, TopAbs_SHELL), True
-    while ex.More():
-        ok &= bool(BRep_Tool.IsClosed_s(TopoDS.Shell_s(ex.Current())))
-        ex.Next()
-    return ok
+    from .solid import subshapes
+
+    return all(bool(BRep_Tool.IsClosed_s(shell)) for shell in subshapes(shape, TopAbs_SHELL))
 
 
 def splint_summary(splint: Splint) -> str:
