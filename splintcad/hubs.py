@@ -51,6 +51,7 @@ from scipy.spatial import cKDTree
 
 from . import solid as _solid
 from .errors import StageError
+from .hub_faces import NotDirect, hub_faces
 
 CLEARANCE_MM = 0.05
 """Halves of different clusters must stay this far apart (beyond their radii)."""
@@ -253,8 +254,9 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, float, float
 # --------------------------------------------------------------------------
 # all clusters, sewn
 # --------------------------------------------------------------------------
-def sew_clusters(shapes: list[TopoDS_Shape]) -> tuple[TopoDS_Shape, float]:
-    """Sew the clusters' faces, cut disks left out, into closed shells, one solid each.
+def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_Shape, float]:
+    """Sew the fused clusters' faces, cut disks left out, and the directly built hubs' ``faces``
+    into closed shells, one solid each.
 
     Returns a compound of the solids (one per shell) and its volume
     (mm^3). Raises :class:`StageError` when an edge stays free or is shared by
@@ -265,6 +267,8 @@ def sew_clusters(shapes: list[TopoDS_Shape]) -> tuple[TopoDS_Shape, float]:
         for f in _solid.subshapes(shape, TopAbs_FACE):
             if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane:
                 sew.Add(f)
+    for f in faces:
+        sew.Add(f)
     sew.Perform()
     if sew.NbFreeEdges() or sew.NbMultipleEdges():
         raise StageError(f"sewing the hubs left {sew.NbFreeEdges()} free and {sew.NbMultipleEdges()} "
@@ -285,12 +289,28 @@ def sew_clusters(shapes: list[TopoDS_Shape]) -> tuple[TopoDS_Shape, float]:
     return comp, total
 
 
-def fuse_hubs(bars: _solid.BarSet, workers: int) -> tuple[TopoDS_Shape, float, tuple[float, int], dict]:
+def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray) -> list:
+    """The faces of a one-node cluster built without a boolean (:mod:`splintcad.hub_faces`)."""
+    g = _geometry(bars)
+    ks = np.nonzero((bars.edges == node).any(axis=1))[0]
+    if np.ptp(bars.bar_radius[ks]) > 0:
+        raise NotDirect("the node's bars differ in radius")
+    sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
+    v_cut = np.where(sign > 0, cut[ks], cut[ks] - g["length"][ks])
+    return hub_faces(bars.nodes[node], float(bars.node_radius[node]), float(bars.bar_radius[ks[0]]),
+                     g["d"][ks], g["seam"][ks], sign, v_cut)[0]
+
+
+def fuse_hubs(bars: _solid.BarSet, workers: int,
+              direct: bool = True) -> tuple[TopoDS_Shape, float, tuple[float, int], dict]:
     """The solid of all bars by clusters of node hubs, sewn.
 
     Returns (shape, its volume mm^3, (mesh-union volume mm^3, mesh-union pieces), timings).
-    Clusters are fused in ``workers`` processes, in a fixed order (deterministic);
-    one worker computes the mesh union of everything for the final check meanwhile.
+    With ``direct``, one-node clusters are built face by face in this process
+    (:mod:`splintcad.hub_faces`); the rest, and the hubs that cannot be built
+    directly, are fused in ``workers`` processes, in a fixed order
+    (deterministic). One worker computes the mesh union of everything for the
+    final check meanwhile.
     """
     import time
 
@@ -299,28 +319,33 @@ def fuse_hubs(bars: _solid.BarSet, workers: int) -> tuple[TopoDS_Shape, float, t
     label = plan_clusters(bars, cut)
     order = np.argsort(label, kind="stable")
     clusters = [(c, cut) for c in np.split(order, np.cumsum(np.bincount(label))[:-1])]
+    single = [len(c[0]) == 1 for c in clusters] if direct else [False] * len(clusters)
     timing = {"clusters": len(clusters), "largest_cluster": int(np.bincount(label).max()),
               "plan_s": round(time.perf_counter() - t, 2)}
     pool = _solid.worker_pool(bars, workers)
+    run = (lambda jobs: map(run_cluster, jobs)) if pool is None else (
+        lambda jobs: pool.map(run_cluster, jobs, chunksize=1))
     try:
         t = time.perf_counter()
-        if pool is None:
-            parts = [run_cluster(c) for c in clusters]
-            mesh = _solid.mesh_union_volume()
-        else:
-            mesh_future = pool.submit(_solid.mesh_union_volume)
-            # Largest clusters first, so a big one does not finish last alone; sewn in plan order.
-            big_first = sorted(range(len(clusters)), key=lambda c: -len(clusters[c][0]))
-            done = pool.map(run_cluster, [clusters[c] for c in big_first], chunksize=1)
-            parts = [None] * len(clusters)
-            for c, part in zip(big_first, done):
-                parts[c] = part
-            mesh = mesh_future.result()
+        mesh_future = None if pool is None else pool.submit(_solid.mesh_union_volume)
+        # Largest clusters first, so a big one does not finish last alone; sewn in plan order.
+        fused = sorted((c for c in range(len(clusters)) if not single[c]), key=lambda c: -len(clusters[c][0]))
+        done = run([clusters[c] for c in fused])
+        faces, late = [], []
+        for c in (c for c in range(len(clusters)) if single[c]):
+            try:
+                faces += _direct_hub(bars, int(clusters[c][0][0]), cut)
+            except NotDirect:
+                late.append(c)
+        timing["direct_hubs"] = sum(single) - len(late)
+        timing["direct_s"] = round(time.perf_counter() - t, 2)
+        parts = list(done) + list(run([clusters[c] for c in late]))
+        mesh = _solid.mesh_union_volume() if mesh_future is None else mesh_future.result()
         timing["hubs_s"] = round(time.perf_counter() - t, 2)
     finally:
         if pool is not None:
             pool.shutdown()
     t = time.perf_counter()
-    shape, volume = sew_clusters([_solid._from_brep(p[0]) for p in parts])
+    shape, volume = sew_clusters([_solid._from_brep(p[0]) for p in parts], faces)
     timing["sew_s"] = round(time.perf_counter() - t, 2)
     return shape, volume, mesh, timing

@@ -1,0 +1,463 @@
+"""Boolean-free node hubs: a hub's faces built from closed-form intersection curves.
+
+A node hub (see :mod:`splintcad.hubs`) is a sphere of radius R at the node
+centre c and m bar pieces of one radius r, each a cylinder whose axis runs
+through c. For that case every curve of the fused surface is known exactly, so
+the faces can be built directly instead of asking a boolean to find them
+(which costs OCCT about 150 ms per hub, most of it intersecting and
+classifying; building the faces here takes a few milliseconds).
+
+The geometry. Let a_k be bar k's outward unit direction and measure a point of
+its cylinder by its angle u (about the bar's axis, from its seam direction) and
+its outward distance w from c. With h = sqrt(R^2 - r^2):
+
+* the point is inside the sphere exactly when w < h: the sphere meets the
+  cylinder in the circle w = h;
+* it is inside bar j (angle theta between a_k and a_j) exactly when
+  w < r cot(theta/2) cos(u - u_j), u_j being the angle of a_j seen from bar k:
+  two equal cylinders through one point meet in their bisector plane, in an
+  ellipse (centre c, semi-axes r and sqrt(r^2 + c_j^2), c_j = r cot(theta/2)).
+
+So bar k's face is the annulus between its cut circle and the *envelope*
+E(u) = max(h, max_j c_j cos(u - u_j)), a chain of circle arcs (shared with the
+sphere) and ellipse arcs (shared with bar j); its breakpoints are the roots of
+h = c_j cos(u - u_j) and c_j cos(u - u_j) = c_l cos(u - u_l), in closed form.
+The sphere's faces are what the circle arcs leave: the sphere minus the caps
+x . a_k > h around the bars, bounded by loops of those same arcs.
+
+Every edge is made once and shared by its two faces, with a parameter curve
+(pcurve) on each: exact lines for the circles on their own cylinder, cubic
+interpolants (error about 1e-8 mm) elsewhere. The sphere's pole and seam are
+put inside the bars' caps, so no sphere face touches its seam or a pole and
+each face is a plain region of the sphere's parameter plane. Nodes where that
+is impossible (a bar-less side with no bar opposite, as at a lattice corner)
+or whose bars differ in radius raise :class:`NotDirect`, and the caller fuses
+those hubs with a boolean instead.
+
+The caller (``hubs.fuse_hubs``) checks the whole solid (BRepCheck, solid count,
+volume against the mesh union), so a mistake here cannot pass silently.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from OCP.BRep import BRep_Builder
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge
+from OCP.Geom import Geom_Circle, Geom_CylindricalSurface, Geom_Ellipse, Geom_Line, Geom_SphericalSurface
+from OCP.Geom2d import Geom2d_Line
+from OCP.Geom2dAPI import Geom2dAPI_PointsToBSpline
+from OCP.GeomAbs import GeomAbs_C2
+from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Dir2d, gp_Elips, gp_Lin, gp_Pnt, gp_Pnt2d
+from OCP.TColgp import TColgp_Array1OfPnt2d
+from OCP.TColStd import TColStd_Array1OfReal
+from OCP.TopAbs import TopAbs_FORWARD, TopAbs_REVERSED
+from OCP.TopLoc import TopLoc_Location
+from OCP.TopoDS import TopoDS_Edge, TopoDS_Face, TopoDS_Vertex, TopoDS_Wire
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse import coo_matrix
+from scipy.spatial import cKDTree
+
+TOLERANCE_MM = 1e-6
+"""Tolerance given to the hub's vertices and edges (the pcurves are good to about 1e-8 mm)."""
+
+FIT_ERROR_MM = 1e-7
+"""What a pcurve's cubic interpolant may be off by (mm on the surface), far below TOLERANCE_MM."""
+
+POLE_MARGIN = 0.05
+"""How deep inside the caps (in cos of the angle) the sphere's poles and seam must lie."""
+
+_TWO_PI = 2.0 * np.pi
+_H = -1  # envelope piece on the sphere's circle (an index >= 0 is another bar: an ellipse)
+
+
+class NotDirect(ValueError):
+    """This hub's faces cannot be built directly; fuse it with a boolean instead."""
+
+
+def _pnt(x: np.ndarray) -> gp_Pnt:
+    return gp_Pnt(float(x[0]), float(x[1]), float(x[2]))
+
+
+def _dir(x: np.ndarray) -> gp_Dir:
+    return gp_Dir(float(x[0]), float(x[1]), float(x[2]))
+
+
+# --------------------------------------------------------------------------
+# the envelope on every bar (numpy, no OCCT)
+# --------------------------------------------------------------------------
+def _bumps(a: np.ndarray, x: np.ndarray, y: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """(m, m) heights c[k, j] = r cot(theta_kj / 2) and angles u[k, j] of bar j's ellipse on bar k."""
+    cos = np.clip(a @ a.T, -1.0, 1.0)
+    np.fill_diagonal(cos, -1.0)  # a bar has no bump on itself
+    if (cos > 1.0 - 1e-9).any():
+        raise NotDirect("two bars at the node are parallel")
+    c = r * np.sqrt((1.0 + cos) / (1.0 - cos))
+    u = np.arctan2(y @ a.T, x @ a.T)
+    return c, u
+
+
+def _envelope_value(u: np.ndarray, h: float, c: np.ndarray, uj: np.ndarray) -> np.ndarray:
+    """(len(u), m + 1) the candidate heights at angles u: column 0 the sphere's h, then every bar's bump."""
+    bumps = c[None, :] * np.cos(u[:, None] - uj[None, :])
+    return np.hstack([np.full((len(u), 1), h), bumps])
+
+
+def _pieces(h: float, c: np.ndarray, uj: np.ndarray, extra: np.ndarray) -> list[tuple[float, float, int]]:
+    """Envelope of one bar as pieces (u0, u1, which) covering [0, 2 pi]; which is _H or the other bar.
+
+    Breakpoints: where a bump crosses h, where two bumps cross, 0 (the seam)
+    and the ``extra`` angles (other bars' seam points on this bar's ellipses).
+    """
+    m = len(c)
+    cand = [np.zeros(1), np.asarray(extra, float)]
+    up = c > h
+    if up.any():
+        half = np.arccos(h / c[up])
+        cand += [uj[up] - half, uj[up] + half]
+    j, l = np.triu_indices(m, 1)
+    keep = up[j] | up[l]
+    j, l = j[keep], l[keep]
+    aa = c[j] * np.cos(uj[j]) - c[l] * np.cos(uj[l])
+    bb = c[j] * np.sin(uj[j]) - c[l] * np.sin(uj[l])
+    root = np.arctan2(-aa, bb)
+    cand += [root, root + np.pi]
+    u = np.unique(np.mod(np.concatenate(cand), _TWO_PI))
+    u = np.append(u, _TWO_PI)
+    u = u[np.concatenate([[True], np.diff(u) > 1e-12])]
+    u[-1] = _TWO_PI
+    mid = 0.5 * (u[:-1] + u[1:])
+    which = np.argmax(_envelope_value(mid, h, c, uj), axis=1) - 1  # -1 is the sphere (_H)
+    must = np.zeros(len(u) - 1, bool)  # breaks that stay even between equal pieces
+    must[0] = True
+    for x in np.mod(np.asarray(extra, float), _TWO_PI):
+        must[int(np.argmin(np.abs(u[:-1] - x)))] = True
+    pieces: list[tuple[float, float, int]] = []
+    for i in range(len(mid)):
+        if pieces and pieces[-1][2] == which[i] and not must[i]:
+            pieces[-1] = (pieces[-1][0], float(u[i + 1]), pieces[-1][2])
+        else:
+            pieces.append((float(u[i]), float(u[i + 1]), int(which[i])))
+    return pieces
+
+
+# --------------------------------------------------------------------------
+# curves: numpy evaluators and OCCT edges
+# --------------------------------------------------------------------------
+class _Curve:
+    """A circle or ellipse c + cos t p + sin t q (t in radians), with its OCCT curve."""
+
+    def __init__(self, centre: np.ndarray, p: np.ndarray, q: np.ndarray):
+        self.centre, self.p, self.q = centre, p, q
+        lp, lq = np.linalg.norm(p), np.linalg.norm(q)
+        ax = gp_Ax2(_pnt(centre), _dir(np.cross(p, q)), _dir(p))
+        self.geom = Geom_Circle(gp_Circ(ax, lp)) if abs(lp - lq) < 1e-12 else Geom_Ellipse(gp_Elips(ax, lp, lq))
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        return self.centre + np.cos(t)[:, None] * self.p + np.sin(t)[:, None] * self.q
+
+
+def _interpolate(uv: np.ndarray, t: np.ndarray):
+    """A 2D B-spline through (u, v) samples at curve parameters t (degree up to 8, so few poles)."""
+    pts = TColgp_Array1OfPnt2d(1, len(t))
+    par = TColStd_Array1OfReal(1, len(t))
+    for i, ((u, v), ti) in enumerate(zip(uv.tolist(), t.tolist()), start=1):
+        pts.SetValue(i, gp_Pnt2d(u, v))
+        par.SetValue(i, ti)
+    fit = Geom2dAPI_PointsToBSpline(pts, par, 3, 8, GeomAbs_C2, FIT_ERROR_MM)
+    if not fit.IsDone():
+        raise NotDirect("pcurve approximation failed")
+    curve = fit.Curve()
+    # The fit comes back on [0, 1]; the edge needs the curve's own parameter t.
+    knots = TColStd_Array1OfReal(1, curve.NbKnots())
+    curve.Knots(knots)
+    for i in range(1, curve.NbKnots() + 1):
+        knots.SetValue(i, t[0] + curve.Knot(i) * (t[-1] - t[0]))
+    curve.SetKnots(knots)
+    return curve
+
+
+class _Surface:
+    """A cylinder or sphere about centre c with frame (x, y, z): its OCCT surface and (u, v) of points."""
+
+    def __init__(self, centre: np.ndarray, x: np.ndarray, z: np.ndarray, radius: float, sphere: bool):
+        self.centre, self.x, self.z, self.y = centre, x, z, np.cross(z, x)
+        self.radius, self.sphere = radius, sphere
+        ax = gp_Ax3(_pnt(centre), _dir(z), _dir(x))
+        self.geom = Geom_SphericalSurface(ax, radius) if sphere else Geom_CylindricalSurface(ax, radius)
+
+    def uv(self, pts: np.ndarray, u_lo: float) -> np.ndarray:
+        """(n, 2) parameters of points on the surface, u continuous and starting in [u_lo, u_lo + 2 pi)."""
+        q = pts - self.centre
+        u = np.unwrap(np.arctan2(q @ self.y, q @ self.x))
+        u += _TWO_PI * np.ceil((u_lo - u[0]) / _TWO_PI)
+        w = q @ self.z
+        v = np.arcsin(np.clip(w / self.radius, -1.0, 1.0)) if self.sphere else w
+        return np.stack([u, v], axis=1)
+
+
+class _HubBuilder:
+    """Builds the shared vertices and edges and the faces of one hub."""
+
+    def __init__(self):
+        self.b = BRep_Builder()
+        self.vertices: list[TopoDS_Vertex] = []
+
+    def vertex(self, x: np.ndarray) -> int:
+        v = TopoDS_Vertex()
+        self.b.MakeVertex(v, _pnt(x), TOLERANCE_MM)
+        self.vertices.append(v)
+        return len(self.vertices) - 1
+
+    def edge(self, curve, t0: float, t1: float, v0: int, v1: int) -> TopoDS_Edge:
+        mk = BRepBuilderAPI_MakeEdge(curve, self.vertices[v0], self.vertices[v1], t0, t1)
+        if not mk.IsDone():
+            raise NotDirect(f"edge construction failed (error {mk.Error()})")
+        e = mk.Edge()
+        self.b.UpdateEdge(e, TOLERANCE_MM)
+        return e
+
+    def pcurve(self, e: TopoDS_Edge, pc, surf: _Surface) -> None:
+        self.b.UpdateEdge(e, pc, surf.geom, TopLoc_Location(), TOLERANCE_MM)
+
+    def face(self, surf: _Surface, wires: list[list[tuple[TopoDS_Edge, bool]]]) -> TopoDS_Face:
+        f = TopoDS_Face()
+        self.b.MakeFace(f, surf.geom, TOLERANCE_MM)
+        for loop in wires:
+            w = TopoDS_Wire()
+            self.b.MakeWire(w)
+            for e, forward in loop:
+                self.b.Add(w, e.Oriented(TopAbs_FORWARD if forward else TopAbs_REVERSED))
+            w.Closed(True)
+            self.b.Add(f, w)
+        return f
+
+
+def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float, wrap: bool = False):
+    """The pcurve of ``curve`` (t0..t1) on ``surf``, and its sampled (u, v) points.
+
+    The samples are spaced for a cubic interpolant good to ``FIT_ERROR_MM``:
+    its error is about 5/384 h^4 |f^(4)| at spacing h, and the fourth
+    differences of 33 trial samples give h0^4 f^(4).
+    ``wrap`` takes u modulo 2 pi (the sphere, whose seam no arc crosses).
+    """
+    def uv_at(t: np.ndarray) -> np.ndarray:
+        uv = surf.uv(curve(t), u_lo)
+        if wrap:
+            uv[:, 0] = np.mod(uv[:, 0], _TWO_PI)
+        return uv
+
+    t = np.linspace(t0, t1, 33)
+    uv = uv_at(t)
+    scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])  # mm per unit of u, v
+    err32 = 5.0 / 384.0 * float((np.abs(np.diff(uv, n=4, axis=0)) * scale).max())  # error with 33 samples
+    n = int(np.clip(np.ceil(32 * (err32 / FIT_ERROR_MM) ** 0.25), 8, 400))
+
+    if n != 32:
+        t = np.linspace(t0, t1, n + 1)
+        uv = uv_at(t)
+    if wrap and np.abs(np.diff(uv[:, 0])).max() > np.pi:
+        raise NotDirect("a sphere arc crosses the seam")
+    return _interpolate(uv, t), uv
+
+
+def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pole and seam directions with both poles and the seam half-circle deep inside the caps."""
+    best, frame = -np.inf, None
+    theta = np.linspace(0.0, np.pi, 37)
+    phi = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
+    for z in a:
+        e1 = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(z, e1)
+        rim = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2  # (36, 3) seam directions
+        pts = (np.cos(theta)[None, :, None] * z + np.sin(theta)[None, :, None] * rim[:, None, :])  # (36, 37, 3)
+        depth = (pts @ a.T).max(axis=2).min(axis=1) - cos_alpha  # worst point of each meridian
+        i = int(np.argmax(depth))
+        if depth[i] > best:
+            best, frame = depth[i], (z, rim[i])
+    if best < POLE_MARGIN:
+        raise NotDirect("no sphere seam fits inside the bars' caps")
+    return frame
+
+
+def _polygon_area(uv: np.ndarray) -> float:
+    return 0.5 * float(np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1]))
+
+
+def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
+    x, y = poly[:, 0], poly[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = (y > pt[1]) != (yn > pt[1])
+    xint = x + (pt[1] - y) * (xn - x) / np.where(yn == y, 1.0, yn - y)
+    return bool(np.count_nonzero(cross & (pt[0] < xint)) % 2)
+
+
+def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.ndarray, seam: np.ndarray,
+              sign: np.ndarray, v_cut: np.ndarray) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
+    """The faces of one node hub, built directly; raises :class:`NotDirect` where that is not possible.
+
+    Args:
+        centre: (3,) node centre, mm.
+        node_radius: sphere radius R, mm; bar_radius: the bars' radius r < R, mm.
+        d, seam: (m, 3) each bar's axis direction and seam direction (the bar's
+            frame, shared with the hub at its other end).
+        sign: (m,) +1 where the bar points away from this node, -1 where towards.
+        v_cut: (m,) the cut's position along each bar's axis from ``centre`` (mm,
+            so sign * v_cut > 0).
+
+    Returns the faces (m cylinder faces and the sphere's faces, with shared
+    edges) and the m cut-circle edges, which are the hub's only free edges.
+    """
+    r, big_r = float(bar_radius), float(node_radius)
+    if not r < big_r:
+        raise NotDirect("the node sphere is not larger than its bars")
+    c = np.asarray(centre, float)
+    m = len(d)
+    a = sign[:, None] * d
+    y = np.cross(d, seam)
+    h = float(np.sqrt(big_r ** 2 - r ** 2))
+    if np.any(sign * v_cut <= h):
+        raise NotDirect("a cut lies inside the node sphere")
+    cb, ub = _bumps(a, seam, y, r)
+
+    def point(k: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return c + w[:, None] * a[k] + r * (np.cos(u)[:, None] * seam[k] + np.sin(u)[:, None] * y[k])
+
+    def envelope(k: int, u: np.ndarray) -> np.ndarray:
+        return _envelope_value(np.atleast_1d(u), h, cb[k], ub[k]).max(axis=1)
+
+    # First pass: where every bar's seam (u = 0) meets its envelope, and whose
+    # ellipse that is; the other bar of that ellipse must break there too.
+    extra: list[list[float]] = [[] for _ in range(m)]
+    for k in range(m):
+        vals = _envelope_value(np.zeros(1), h, cb[k], ub[k])[0]
+        j = int(np.argmax(vals)) - 1
+        if j != _H:
+            q = point(k, np.zeros(1), vals[j + 1:j + 2])[0] - c
+            extra[j].append(float(np.mod(np.arctan2(q @ y[j], q @ seam[j]), _TWO_PI)))
+    pieces = [_pieces(h, cb[k], ub[k], np.array(extra[k])) for k in range(m)]
+    if any(max(envelope(k, np.linspace(0, _TWO_PI, 64))) >= sign[k] * v_cut[k] for k in range(m)):
+        raise NotDirect("a cut disk is not clear of the other bars")
+
+    # Vertices: every piece start, merged across bars (a triple point is found from two or three sides).
+    starts = [(k, p[0]) for k in range(m) for p in pieces[k]]
+    xyz = np.array([point(k, np.array([u]), envelope(k, u))[0] for k, u in starts])
+    pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, r), output_type="ndarray")
+    n = len(xyz)
+    lab = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+                               directed=False)[1] if len(pairs) else np.arange(n)
+    hb = _HubBuilder()
+    vid = [hb.vertex(xyz[np.nonzero(lab == g)[0][0]]) for g in range(lab.max() + 1)]
+    at: dict[tuple[int, float], int] = {s: vid[lab[i]] for i, s in enumerate(starts)}
+
+    def vertex_at(k: int, u: float) -> int:
+        return at[(k, 0.0 if u >= _TWO_PI else u)]
+
+    surfaces = [_Surface(c, seam[k], d[k], r, sphere=False) for k in range(m)]
+    edges: dict[tuple, tuple[TopoDS_Edge, int, int]] = {}  # key -> (edge, first vertex, last vertex)
+    bottom: list[list[tuple[TopoDS_Edge, bool]]] = []  # per bar: envelope edges in increasing u
+    arcs: list[tuple] = []  # sphere arcs (edge, from, to, curve, u0, u1, forward), as the sphere walks them
+    for k in range(m):
+        chain = []
+        for u0, u1, j in pieces[k]:
+            va, vb = vertex_at(k, u0), vertex_at(k, u1)
+            if j == _H:
+                curve = _Curve(c + h * a[k], r * seam[k], r * y[k])
+                e = hb.edge(curve.geom, u0, u1, va, vb)
+                hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, sign[k] * h), gp_Dir2d(1.0, 0.0)), surfaces[k])
+                # The sphere walks it the other way round from this bar's face
+                # (which walks it forward, u0 -> u1, when the bar points away).
+                arcs.append((e, vb, va, curve, u0, u1, False) if sign[k] > 0 else (e, va, vb, curve, u0, u1, True))
+                chain.append((e, True))
+                continue
+            key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
+            if key in edges:
+                e, first, _ = edges.pop(key)
+                chain.append((e, first == va))
+                continue
+            # Bar j's ellipse in bar k's frame: parameter t = u - u_kj, outward distance c_kj cos t.
+            uk = ub[k, j]
+            xk = np.cos(uk) * seam[k] + np.sin(uk) * y[k]
+            yk = -np.sin(uk) * seam[k] + np.cos(uk) * y[k]
+            curve = _Curve(c, r * xk + cb[k, j] * a[k], r * yk)
+            # OCCT keeps a periodic curve's edge range in [0, 2 pi); so must the pcurves.
+            t0 = float(np.mod(u0 - uk, _TWO_PI))
+            t1 = t0 + (u1 - u0)
+            e = hb.edge(curve.geom, t0, t1, va, vb)
+            hb.pcurve(e, _fit(curve, t0, t1, surfaces[k], u0 - 1e-9)[0], surfaces[k])
+            uj0 = [p[0] for p in pieces[j] if p[2] == k and {vertex_at(j, p[0]), vertex_at(j, p[1])} == {va, vb}]
+            if len(uj0) != 1:
+                raise NotDirect(f"bar {j} does not share the ellipse arc of bar {k}")
+            hb.pcurve(e, _fit(curve, t0, t1, surfaces[j], uj0[0] - 1e-6)[0], surfaces[j])
+            edges[key] = (e, va, vb)
+            chain.append((e, True))
+        bottom.append(chain)
+    if edges:
+        raise NotDirect(f"{len(edges)} ellipse arcs were found from one bar only")
+
+    # Bar faces: the annulus between the envelope and the cut circle, with a seam edge at u = 0.
+    faces, cuts = [], []
+    for k in range(m):
+        v_env = sign[k] * float(envelope(k, 0.0)[0])
+        v_top = float(v_cut[k])
+        cut_curve = _Curve(c + v_top * d[k], r * seam[k], r * y[k])
+        vc = hb.vertex(cut_curve(np.zeros(1))[0])
+        cut = hb.edge(cut_curve.geom, 0.0, _TWO_PI, vc, vc)
+        hb.pcurve(cut, Geom2d_Line(gp_Pnt2d(0.0, v_top), gp_Dir2d(1.0, 0.0)), surfaces[k])
+        ve = vertex_at(k, 0.0)
+        lo, hi = (ve, vc) if v_env < v_top else (vc, ve)
+        line = Geom_Line(gp_Lin(_pnt(c + r * seam[k]), _dir(d[k])))
+        seam_edge = hb.edge(line, min(v_env, v_top), max(v_env, v_top), lo, hi)
+        hb.b.UpdateEdge(seam_edge, Geom2d_Line(gp_Pnt2d(_TWO_PI, 0.0), gp_Dir2d(0.0, 1.0)),
+                        Geom2d_Line(gp_Pnt2d(0.0, 0.0), gp_Dir2d(0.0, 1.0)), surfaces[k].geom,
+                        TopLoc_Location(), TOLERANCE_MM)
+        # Counter-clockwise in (u, v): bottom left to right, up at u = 2 pi, top right to left, down at u = 0.
+        if sign[k] > 0:
+            loop = bottom[k] + [(seam_edge, True), (cut, False), (seam_edge, False)]
+        else:
+            top = [(e, not fwd) for e, fwd in reversed(bottom[k])]
+            loop = [(cut, True), (seam_edge, True)] + top + [(seam_edge, False)]
+        faces.append(hb.face(surfaces[k], [loop]))
+        cuts.append(cut)
+
+    # Sphere faces: loops of the circle arcs, walked with the face on their left.
+    z, x = _sphere_frame(a, h / big_r)
+    sph = _Surface(c, x, z, big_r, sphere=True)
+    nxt: dict[int, int] = {}
+    for i, (_, s, *_rest) in enumerate(arcs):
+        if s in nxt:
+            raise NotDirect("two sphere arcs leave one vertex")
+        nxt[s] = i
+    used = np.zeros(len(arcs), bool)
+    loops: list[tuple[list[tuple[TopoDS_Edge, bool]], np.ndarray]] = []
+    for i0 in range(len(arcs)):
+        if used[i0]:
+            continue
+        loop, uvs, i = [], [], i0
+        while not used[i]:
+            used[i] = True
+            e, s, f, curve, u0, u1, forward = arcs[i]
+            pc, uv = _fit(curve, u0, u1, sph, 0.0, wrap=True)
+            hb.pcurve(e, pc, sph)
+            loop.append((e, forward))
+            uvs.append(uv if forward else uv[::-1])
+            if f not in nxt:
+                raise NotDirect("an open sphere loop")
+            i = nxt[f]
+        if i != i0:
+            raise NotDirect("sphere loops do not close")
+        loops.append((loop, np.vstack(uvs)))
+    outer = [lp for lp in loops if _polygon_area(lp[1]) > 0]
+    holes = [lp for lp in loops if _polygon_area(lp[1]) <= 0]
+    wires: list[list] = [[lp[0]] for lp in outer]
+    areas = [_polygon_area(lp[1]) for lp in outer]
+    for loop, uv in holes:
+        around = [i for i, lp in enumerate(outer) if _inside(uv[0], lp[1])]
+        if not around:
+            raise NotDirect("a sphere hole lies in no face")
+        wires[min(around, key=lambda i: areas[i])].append(loop)
+    faces += [hb.face(sph, w) for w in wires]
+    return faces, cuts
+
+
+
