@@ -60,8 +60,8 @@ from scipy.spatial import cKDTree
 TOLERANCE_MM = 1e-6
 """Tolerance given to the hub's vertices and edges (the pcurves are good to about 1e-8 mm)."""
 
-FIT_ERROR_MM = 1e-7
-"""What a pcurve's cubic interpolant may be off by (mm on the surface), far below TOLERANCE_MM."""
+FIT_ERROR_MM = 2e-7
+"""What a pcurve may be off by (mm on the surface, checked between samples), well below TOLERANCE_MM."""
 
 POLE_MARGIN = 0.05
 """How deep inside the caps (in cos of the angle) the sphere's poles and seam must lie."""
@@ -157,13 +157,17 @@ class _Curve:
 
 
 def _interpolate(uv: np.ndarray, t: np.ndarray):
-    """A 2D B-spline through (u, v) samples at curve parameters t (degree up to 8, so few poles)."""
+    """A 2D B-spline approximating (u, v) samples at curve parameters t.
+
+    Degree up to 8, so few poles: BRepCheck's curve-on-surface test costs about
+    as much per knot span, and a cubic interpolant's many spans made checking
+    the solid 7x slower."""
     pts = TColgp_Array1OfPnt2d(1, len(t))
     par = TColStd_Array1OfReal(1, len(t))
     for i, ((u, v), ti) in enumerate(zip(uv.tolist(), t.tolist()), start=1):
         pts.SetValue(i, gp_Pnt2d(u, v))
         par.SetValue(i, ti)
-    fit = Geom2dAPI_PointsToBSpline(pts, par, 3, 8, GeomAbs_C2, FIT_ERROR_MM)
+    fit = Geom2dAPI_PointsToBSpline(pts, par, 3, 8, GeomAbs_C2, 0.1 * FIT_ERROR_MM)
     if not fit.IsDone():
         raise NotDirect("pcurve approximation failed")
     curve = fit.Curve()
@@ -201,11 +205,13 @@ class _HubBuilder:
     def __init__(self):
         self.b = BRep_Builder()
         self.vertices: list[TopoDS_Vertex] = []
+        self.xyz: list[np.ndarray] = []
 
     def vertex(self, x: np.ndarray) -> int:
         v = TopoDS_Vertex()
         self.b.MakeVertex(v, _pnt(x), TOLERANCE_MM)
         self.vertices.append(v)
+        self.xyz.append(np.asarray(x, float))
         return len(self.vertices) - 1
 
     def edge(self, curve, t0: float, t1: float, v0: int, v1: int) -> TopoDS_Edge:
@@ -235,10 +241,10 @@ class _HubBuilder:
 def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float, wrap: bool = False):
     """The pcurve of ``curve`` (t0..t1) on ``surf``, and its sampled (u, v) points.
 
-    The samples are spaced for a cubic interpolant good to ``FIT_ERROR_MM``:
-    its error is about 5/384 h^4 |f^(4)| at spacing h, and the fourth
-    differences of 33 trial samples give h0^4 f^(4).
-    ``wrap`` takes u modulo 2 pi (the sphere, whose seam no arc crosses).
+    Fitted through 17 samples, then checked halfway between them; the samples
+    double until the pcurve is within ``FIT_ERROR_MM`` (measured on the
+    surface) of the curve there. ``wrap`` takes u modulo 2 pi (the sphere,
+    whose seam no arc crosses).
     """
     def uv_at(t: np.ndarray) -> np.ndarray:
         uv = surf.uv(curve(t), u_lo)
@@ -246,26 +252,42 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float, wrap:
             uv[:, 0] = np.mod(uv[:, 0], _TWO_PI)
         return uv
 
-    t = np.linspace(t0, t1, 33)
-    uv = uv_at(t)
-    scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])  # mm per unit of u, v
-    err32 = 5.0 / 384.0 * float((np.abs(np.diff(uv, n=4, axis=0)) * scale).max())  # error with 33 samples
-    n = int(np.clip(np.ceil(32 * (err32 / FIT_ERROR_MM) ** 0.25), 8, 400))
+    scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])  # mm per unit of u, v (at most)
+    n = 17
+    while True:
+        t_all = np.linspace(t0, t1, 2 * n - 1)  # the samples and the points halfway, in one unwrapped run
+        uv_all = uv_at(t_all)
+        if wrap and np.abs(np.diff(uv_all[:, 0])).max() > np.pi:
+            raise NotDirect("a sphere arc crosses the seam")
+        t, uv = t_all[::2], uv_all[::2]
+        pc = _interpolate(uv, t)
+        got = np.array([(p.X(), p.Y()) for p in map(pc.Value, t_all[1::2].tolist())])
+        err = float((np.abs(got - uv_all[1::2]) * scale).max())
+        if err <= FIT_ERROR_MM:
+            return pc, uv
+        if n >= 257:
+            raise NotDirect(f"a pcurve stays {err:.1e} mm off its curve")
+        n = 2 * n - 1
 
-    if n != 32:
-        t = np.linspace(t0, t1, n + 1)
-        uv = uv_at(t)
-    if wrap and np.abs(np.diff(uv[:, 0])).max() > np.pi:
-        raise NotDirect("a sphere arc crosses the seam")
-    return _interpolate(uv, t), uv
 
+def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
+    """Pole and seam directions of the node's sphere, and whether the seam lies inside the caps.
 
-def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pole and seam directions with both poles and the seam half-circle deep inside the caps."""
+    Best: both poles and the whole seam half-circle inside the bars' caps, by
+    ``POLE_MARGIN`` (the poles along a bar, the seam at one of 36 azimuths),
+    so no face touches them. Where no such frame exists (bars on one side only,
+    as at a lattice corner) one pole goes to the middle of the bars and the
+    other, in the face, as far from every cap circle as the candidates allow:
+    a pcurve near a pole turns fast.
+    """
     best, frame = -np.inf, None
     theta = np.linspace(0.0, np.pi, 37)
     phi = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
-    for z in a:
+    mean = a.sum(axis=0)
+    poles = np.vstack([a, mean / np.linalg.norm(mean)]) if np.linalg.norm(mean) > 1e-6 else a
+    alpha = np.arccos(cos_alpha)
+    fallback, fallback_score = None, -np.inf
+    for z in poles:
         e1 = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(z, e1)
@@ -275,9 +297,79 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarr
         i = int(np.argmax(depth))
         if depth[i] > best:
             best, frame = depth[i], (z, rim[i])
-    if best < POLE_MARGIN:
-        raise NotDirect("no sphere seam fits inside the bars' caps")
-    return frame
+        # Angular distance of either pole from the nearest cap circle; the north pole must be in a cap.
+        gap = np.abs(np.arccos(np.clip(np.outer([1.0, -1.0], a @ z), -1.0, 1.0)) - alpha).min()
+        if (a @ z).max() > cos_alpha and gap > fallback_score:
+            fallback_score, fallback = gap, (z, rim[i])
+    if best >= POLE_MARGIN or fallback is None:
+        return frame, best >= POLE_MARGIN
+    return fallback, False
+
+
+def _seam_edges(hb: _HubBuilder, sph: _Surface, crossings: list[int], south_in_face: bool) -> list:
+    """Edge uses for the stretches of the sphere's seam that lie in a face, and its south pole.
+
+    Walking the seam half-circle from the north pole (inside a cap) to the south
+    pole, every crossing of a cap circle enters or leaves a face; each stretch
+    inside is one edge (a meridian arc) used twice, up along u = 2 pi and down
+    along u = 0, and a south pole inside a face adds a degenerate edge along
+    v = -pi/2.
+    """
+    pts = np.array([hb.xyz[v] for v in crossings]).reshape(-1, 3)
+    lat = sph.uv(pts, 0.0)[:, 1] if len(pts) else np.zeros(0)
+    order = np.argsort(-lat)
+    stops = [(crossings[i], float(lat[i])) for i in order]
+    if len(stops) % 2 != int(south_in_face):
+        raise NotDirect("the sphere's seam enters and leaves the faces inconsistently")
+    if south_in_face:
+        pole = hb.vertex(sph.centre - sph.radius * sph.z)
+        stops.append((pole, -np.pi / 2))
+    # The seam half-circle with parameter t = v + pi/2 (in [0, pi], as OCCT keeps a circle's range).
+    meridian = Geom_Circle(gp_Circ(gp_Ax2(_pnt(sph.centre), _dir(-sph.y), _dir(-sph.z)), sph.radius))
+    up = Geom2d_Line(gp_Pnt2d(_TWO_PI, -np.pi / 2), gp_Dir2d(0.0, 1.0))
+    down = Geom2d_Line(gp_Pnt2d(0.0, -np.pi / 2), gp_Dir2d(0.0, 1.0))
+    uses = []
+    for (top, v_top), (bot, v_bot) in zip(stops[::2], stops[1::2]):
+        e = hb.edge(meridian, v_bot + np.pi / 2, v_top + np.pi / 2, bot, top)
+        hb.b.UpdateEdge(e, up, down, sph.geom, TopLoc_Location(), TOLERANCE_MM)
+        uses.append((e, True, np.array([[_TWO_PI, v_bot], [_TWO_PI, v_top]])))
+        uses.append((e, False, np.array([[0.0, v_top], [0.0, v_bot]])))
+    if south_in_face:
+        e = TopoDS_Edge()
+        hb.b.MakeEdge(e)
+        hb.b.UpdateEdge(e, Geom2d_Line(gp_Pnt2d(0.0, -np.pi / 2), gp_Dir2d(1.0, 0.0)), sph.geom,
+                        TopLoc_Location(), TOLERANCE_MM)
+        hb.b.Add(e, hb.vertices[pole].Oriented(TopAbs_FORWARD))
+        hb.b.Add(e, hb.vertices[pole].Oriented(TopAbs_REVERSED))
+        hb.b.Range(e, 0.0, _TWO_PI)
+        hb.b.Degenerated(e, True)
+        uses.append((e, True, np.array([[0.0, -np.pi / 2], [_TWO_PI, -np.pi / 2]])))
+    return uses
+
+
+def _chain(uses: list) -> list:
+    """Loops (edge uses, (u, v) polygon) from edge uses joined end to start in the (u, v) plane."""
+    starts = np.array([uv[0] for _, _, uv in uses])
+    used = np.zeros(len(uses), bool)
+    loops = []
+    for i0 in range(len(uses)):
+        if used[i0]:
+            continue
+        loop, poly, i = [], [], i0
+        while not used[i]:
+            used[i] = True
+            e, forward, uv = uses[i]
+            loop.append((e, forward))
+            poly.append(uv)
+            gap = np.abs(starts - uv[-1]).max(axis=1)
+            gap[used & (np.arange(len(uses)) != i0)] = np.inf
+            i = int(np.argmin(gap))
+            if gap[i] > 1e-6:
+                raise NotDirect("a sphere loop does not close")
+        if i != i0:
+            raise NotDirect("sphere loops do not close")
+        loops.append((loop, np.vstack(poly)))
+    return loops
 
 
 def _polygon_area(uv: np.ndarray) -> float:
@@ -335,6 +427,23 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
         if j != _H:
             q = point(k, np.zeros(1), vals[j + 1:j + 2])[0] - c
             extra[j].append(float(np.mod(np.arctan2(q @ y[j], q @ seam[j]), _TWO_PI)))
+    # Where the sphere's seam half-circle crosses a cap circle outside the other
+    # caps (only when no seam fits inside the caps): the arc breaks there.
+    (z, x), clear = _sphere_frame(a, h / big_r)
+    sph = _Surface(c, x, z, big_r, sphere=True)
+    seam_breaks: list[tuple[int, float]] = []
+    if not clear:
+        for k in range(m):
+            # q(u) = h a_k + r (cos u X + sin u Y) on the half-plane q . y_s = 0, q . x_s > 0.
+            aa, bb, cc = r * seam[k] @ sph.y, r * y[k] @ sph.y, h * a[k] @ sph.y
+            rho = np.hypot(aa, bb)
+            if abs(cc) >= rho:
+                continue
+            for u in np.mod(np.arctan2(bb, aa) + np.array([1.0, -1.0]) * np.arccos(-cc / rho), _TWO_PI):
+                on_x = (h * a[k] + r * (np.cos(u) * seam[k] + np.sin(u) * y[k])) @ sph.x > 0
+                if on_x and envelope(k, u)[0] <= h + 1e-12:
+                    extra[k].append(float(u))
+                    seam_breaks.append((k, float(u)))
     pieces = [_pieces(h, cb[k], ub[k], np.array(extra[k])) for k in range(m)]
     if any(max(envelope(k, np.linspace(0, _TWO_PI, 64))) >= sign[k] * v_cut[k] for k in range(m)):
         raise NotDirect("a cut disk is not clear of the other bars")
@@ -420,33 +529,22 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
         faces.append(hb.face(surfaces[k], [loop]))
         cuts.append(cut)
 
-    # Sphere faces: loops of the circle arcs, walked with the face on their left.
-    z, x = _sphere_frame(a, h / big_r)
-    sph = _Surface(c, x, z, big_r, sphere=True)
-    nxt: dict[int, int] = {}
-    for i, (_, s, *_rest) in enumerate(arcs):
-        if s in nxt:
-            raise NotDirect("two sphere arcs leave one vertex")
-        nxt[s] = i
-    used = np.zeros(len(arcs), bool)
-    loops: list[tuple[list[tuple[TopoDS_Edge, bool]], np.ndarray]] = []
-    for i0 in range(len(arcs)):
-        if used[i0]:
-            continue
-        loop, uvs, i = [], [], i0
-        while not used[i]:
-            used[i] = True
-            e, s, f, curve, u0, u1, forward = arcs[i]
-            pc, uv = _fit(curve, u0, u1, sph, 0.0, wrap=True)
-            hb.pcurve(e, pc, sph)
-            loop.append((e, forward))
-            uvs.append(uv if forward else uv[::-1])
-            if f not in nxt:
-                raise NotDirect("an open sphere loop")
-            i = nxt[f]
-        if i != i0:
-            raise NotDirect("sphere loops do not close")
-        loops.append((loop, np.vstack(uvs)))
+    # Sphere faces: the circle arcs, plus (when the seam crosses a face) the
+    # seam's stretches in the face and the south pole's degenerate edge, chained
+    # in the (u, v) plane with the face on their left.
+    uses: list[tuple[TopoDS_Edge, bool, np.ndarray]] = []  # (edge, forward, (u, v) polyline as walked)
+    for e, s_, f_, curve, u0, u1, forward in arcs:
+        rough = sph.uv(curve(np.linspace(u0, u1, 33)), 0.0)[:, 0]  # continuous u
+        shift = np.mod(rough[16], _TWO_PI) - rough[16]  # no arc crosses the seam inside: its middle fixes u
+        pc, uv = _fit(curve, u0, u1, sph, rough[0] + shift - 1e-9)
+        if uv[:, 0].min() < -1e-9 or uv[:, 0].max() > _TWO_PI + 1e-9:
+            raise NotDirect("a sphere arc crosses the seam")
+        hb.pcurve(e, pc, sph)
+        uses.append((e, forward, uv if forward else uv[::-1]))
+    if not clear:
+        uses += _seam_edges(hb, sph, [vertex_at(k, u) for k, u in seam_breaks],
+                            south_in_face=(a @ -z).max() <= h / big_r)
+    loops = _chain(uses)
     outer = [lp for lp in loops if _polygon_area(lp[1]) > 0]
     holes = [lp for lp in loops if _polygon_area(lp[1]) <= 0]
     wires: list[list] = [[lp[0]] for lp in outer]
