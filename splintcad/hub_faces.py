@@ -465,7 +465,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     surfaces = [_Surface(c, seam[k], d[k], r, sphere=False) for k in range(m)]
     edges: dict[tuple, tuple[TopoDS_Edge, int, int]] = {}  # key -> (edge, first vertex, last vertex)
     bottom: list[list[tuple[TopoDS_Edge, bool]]] = []  # per bar: envelope edges in increasing u
-    arcs: list[tuple] = []  # sphere arcs (edge, from, to, curve, u0, u1, forward), as the sphere walks them
+    arcs: list[tuple] = []  # the sphere's circle arcs: (edge, curve, u0, u1, walked forward by the sphere)
     for k in range(m):
         chain = []
         for u0, u1, j in pieces[k]:
@@ -476,7 +476,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
                 hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, sign[k] * h), gp_Dir2d(1.0, 0.0)), surfaces[k])
                 # The sphere walks it the other way round from this bar's face
                 # (which walks it forward, u0 -> u1, when the bar points away).
-                arcs.append((e, vb, va, curve, u0, u1, False) if sign[k] > 0 else (e, va, vb, curve, u0, u1, True))
+                arcs.append((e, curve, u0, u1, sign[k] < 0))
                 chain.append((e, True))
                 continue
             key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
@@ -533,7 +533,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     # seam's stretches in the face and the south pole's degenerate edge, chained
     # in the (u, v) plane with the face on their left.
     uses: list[tuple[TopoDS_Edge, bool, np.ndarray]] = []  # (edge, forward, (u, v) polyline as walked)
-    for e, s_, f_, curve, u0, u1, forward in arcs:
+    for e, curve, u0, u1, forward in arcs:
         rough = sph.uv(curve(np.linspace(u0, u1, 33)), 0.0)[:, 0]  # continuous u
         shift = np.mod(rough[16], _TWO_PI) - rough[16]  # no arc crosses the seam inside: its middle fixes u
         pc, uv = _fit(curve, u0, u1, sph, rough[0] + shift - 1e-9)

@@ -8,14 +8,15 @@ sphere; the union of all of them is the splint. Routes:
   this order):
 
   - **node hubs** (:mod:`splintcad.hubs`): every bar cut where its cross-section
-    is clear of everything else, each node's sphere fused with its bar pieces
-    (nodes too close to be kept apart fused together as a cluster), the
-    hubs fused in worker processes and sewn along the cut circles: no boolean
-    between hubs. The bar pieces' cylinders are located at their node, which
-    makes every bar-sphere intersection an exact circle for OCCT. On the
-    paper's draft it is about 25 % faster than the tree, and on our
-    faithful-optimised wrist lattice it held where all three tree attempts
-    broke (7 to 14 solids).
+    is clear of everything else; each node's sphere with its bar pieces is a
+    *hub*, and the hubs are sewn along the cut circles: no boolean between
+    hubs. A hub of one node with equal bars is built face by face from its
+    closed-form intersection curves (:mod:`splintcad.hub_faces`, a few ms, no
+    boolean at all); nodes too close to be kept apart are fused together as a
+    cluster in worker processes. On the paper's draft the hubs take 19 s
+    against the tree's 50 s, and on our faithful-optimised wrist lattice they
+    held where all three tree attempts broke (7 to 14 solids). Should the
+    directly built hubs fail the final checks, every hub is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
     leaves (``leaf_size`` primitives), each leaf fused in a worker process,
     the results fused pairwise up the tree, each level's merges again spread
@@ -759,8 +760,9 @@ def build_solid(
         lattice: a :class:`Lattice` (cleaned by :func:`prepare_bars`) or a ready :class:`BarSet`.
         bar_radius_mm: scalar or per edge (``lattice.edges`` order); default the lattice's.
         node_radius_mm: scalar or per vertex; default 1.25 x the thickest bar at the node.
-        method: ``"hubs"`` (node hubs sewn, :mod:`splintcad.hubs`), ``"tree"``
-            (bisection tree of fuses) or ``"auto"``: hubs, and the tree if that fails.
+        method: ``"hubs"`` (node hubs sewn, :mod:`splintcad.hubs`: one-node hubs
+            built directly, or failing that all fused), ``"tree"`` (bisection tree
+            of fuses) or ``"auto"``: hubs, and the tree if those fail.
         leaf_size: primitives per leaf of the bisection tree.
         workers: worker processes; default ``min(2, os.cpu_count())``.
         min_edge_mm, merge_tol_mm: clean-up thresholds, see :func:`prepare_bars`.
@@ -787,18 +789,20 @@ def build_solid(
     want_solids = bars.components()
     strategies: list[tuple[str, int, float]] = []
     if method in ("auto", "hubs"):
-        strategies.append(("hubs", 0, 0.0))
+        # One-node hubs built face by face, then (should that fail) every hub fused.
+        strategies += [("direct hubs", 0, 0.0), ("hubs", 0, 0.0)]
     if method in ("auto", "tree"):
         strategies += [("tree", leaf_size, 0.0), ("tree", max(3, leaf_size // 2), 0.0), ("tree", leaf_size + 4, 1e-4)]
     failures: list[str] = []
     for how, leaf, fuzzy in strategies:
-        if how == "hubs":
-            label = f"node hubs sewn, workers={workers}"
+        if how.endswith("hubs"):
+            label = f"node hubs{' (one-node hubs built directly)' if how == 'direct hubs' else ''} sewn, " \
+                    f"workers={workers}"
         else:
             label = f"bisection-tree leaf={leaf} workers={workers}" + (f" fuzzy={fuzzy:g}" if fuzzy else "")
         try:
-            if how == "hubs":
-                shape, vol, (mv, mesh_parts), _timing = fuse_hubs(bars, workers)
+            if how.endswith("hubs"):
+                shape, vol, (mv, mesh_parts), _timing = fuse_hubs(bars, workers, direct=how == "direct hubs")
             else:
                 shape, (mv, mesh_parts), _timing = _fuse_tree(bars, leaf, workers, fuzzy)
                 vol = volume_and_centre(shape)[0]

@@ -1,0 +1,95 @@
+"""Boolean-free node hubs (splintcad.hub_faces): each hub against OCCT's fuse of the same primitives."""
+
+import numpy as np
+import pytest
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid, BRepBuilderAPI_MakeWire
+from OCP.BRep import BRep_Builder
+from OCP.TopoDS import TopoDS_Shell
+
+from splintcad import hub_faces, hubs, solid
+from splintcad.hub_faces import NotDirect, _pieces, _sphere_frame
+from splintcad.solid import build_solid, prepare_bars
+from splintcad.synthetic import cylinder_lattice
+
+
+def _closed_hub(bars, node, cut):
+    """The directly built hub closed with planar disks on its cut circles (shared edges, no sewing)."""
+    g = hubs._geometry(bars)
+    ks = np.nonzero((bars.edges == node).any(axis=1))[0]
+    sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
+    v_cut = np.where(sign > 0, cut[ks], cut[ks] - g["length"][ks])
+    faces, cuts = hub_faces.hub_faces(bars.nodes[node], float(bars.node_radius[node]),
+                                      float(bars.bar_radius[ks[0]]), g["d"][ks], g["seam"][ks], sign, v_cut)
+    builder, shell = BRep_Builder(), TopoDS_Shell()
+    builder.MakeShell(shell)
+    for f in faces:
+        builder.Add(shell, f)
+    for e, s in zip(cuts, sign):
+        disk = BRepBuilderAPI_MakeFace(BRepBuilderAPI_MakeWire(e).Wire(), True).Face()
+        builder.Add(shell, disk if s > 0 else disk.Reversed())  # outward: along the bar, away from the node
+    shell.Closed(True)
+    return BRepBuilderAPI_MakeSolid(shell).Solid()
+
+
+@pytest.fixture(scope="module")
+def patch():
+    bars = prepare_bars(cylinder_lattice(6, 4, 13.0, 40.0))
+    cut = hubs.plan_cuts(bars)
+    assert not np.isnan(cut).any()
+    solid._init_worker(bars)  # run_cluster (the boolean hub) reads the bars from here
+    return bars, cut
+
+
+def test_every_hub_matches_the_fused_hub(patch):
+    """Closed with its cut disks, every direct hub is one valid solid with the fused hub's volume,
+    corner nodes (whose sphere seam must cross a face) included."""
+    bars, cut = patch
+    through_face = 0
+    for node in range(len(bars.nodes)):
+        body = _closed_hub(bars, node, cut)
+        vol = solid.volume_and_centre(body)[0]
+        fused_vol = hubs.run_cluster((np.array([node]), cut))[1]
+        assert solid.is_valid(body), node
+        assert vol == pytest.approx(fused_vol, rel=1e-6), node
+        ks = np.nonzero((bars.edges == node).any(axis=1))[0]
+        sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
+        a = sign[:, None] * hubs._geometry(bars)["d"][ks]
+        r, big_r = bars.bar_radius[ks[0]], bars.node_radius[node]
+        through_face += not _sphere_frame(a, np.sqrt(big_r ** 2 - r ** 2) / big_r)[1]
+    assert through_face >= 2  # the corners of the patch
+
+
+def test_envelope_of_two_bars_is_closed_form():
+    """Two bars 60 deg apart, R = 1.25 r: bar 1's ellipse rises above the sphere circle
+    (c = r cot 30 deg > h = 0.75 r) between u_j -/+ acos(h / c)."""
+    r, h = 2.0, 1.5
+    c = r / np.tan(np.radians(30.0))
+    pieces = _pieces(h, np.array([0.0, c]), np.array([0.0, 2.0]), np.array([]))  # no bump on itself
+    assert [p[2] for p in pieces] == [-1, 1, -1]
+    assert pieces[1][0] == pytest.approx(2.0 - np.arccos(h / c))
+    assert pieces[1][1] == pytest.approx(2.0 + np.arccos(h / c))
+    assert pieces[0][0] == 0.0 and pieces[-1][1] == pytest.approx(2 * np.pi)
+    # Centred on the seam, the ellipse is split there (every bar face has a vertex at u = 0).
+    pieces = _pieces(h, np.array([0.0, c]), np.array([0.0, 0.0]), np.array([]))
+    assert [p[2] for p in pieces] == [1, -1, 1]
+
+
+def test_bars_of_different_radius_are_left_to_the_fuse():
+    lattice = cylinder_lattice(4, 3, 13.0, 40.0)
+    radius = np.full(len(lattice.edges), 2.0)
+    radius[0] = 2.4
+    bars = prepare_bars(lattice, radius)
+    cut = hubs.plan_cuts(bars)
+    with pytest.raises(NotDirect, match="radius"):
+        hubs._direct_hub(bars, int(bars.edges[0, 0]), cut)
+    res = build_solid(bars, method="hubs", workers=1)  # the two nodes of bar 0 are fused, the rest direct
+    assert res.valid and res.solids == 1 and abs(res.volume_error) < 0.01
+    assert "built directly" in res.method and not res.attempts
+
+
+def test_direct_hubs_are_deterministic():
+    lattice = cylinder_lattice(4, 3, 13.0, 40.0)
+    one = build_solid(lattice, method="hubs", workers=1)
+    two = build_solid(lattice, method="hubs", workers=1)
+    assert "built directly" in one.method
+    assert solid._to_brep(one.part.wrapped) == solid._to_brep(two.part.wrapped)
