@@ -6,9 +6,11 @@ median from the same runs, and the ratio.
 
     .venv/bin/python bench/bench_solid.py --sizes 200 700 --repeats 3 --methods hubs tree
 
-Size 700 is the paper's draft (/work/shared/data or ../shared/data) when it is
-present; other sizes are staggered-triangle patches of a half cylinder at 13 mm
-spacing (about 3 edges per node).
+Size 700 is the paper's wrist lattice (../shared/data) when it is present, three
+ways: their draft as it is, after our faithful optimiser (258 nodes / 715
+edges, as the paper's own optimised lattice) and after our default optimiser
+(what ``splintcad build`` fuses). Other sizes are staggered-triangle patches of
+a half cylinder at 13 mm spacing (about 3 edges per node).
 """
 
 from __future__ import annotations
@@ -33,10 +35,14 @@ def patch(n_edges: int, spacing: float = 13.0) -> Lattice:
     return cylinder_lattice(n + 1, n, spacing, (n + 1) * spacing / np.pi)
 
 
-def lattice_for(size: int) -> tuple[str, Lattice]:
+def lattices_for(size: int) -> list[tuple[str, Lattice]]:
     if size == 700 and (DATA / "wrist_draft_lattice.obj").is_file():
-        return "wrist draft", read_lattice(DATA / "wrist_draft_lattice.obj")
-    return "cylinder patch", patch(size)
+        from splintcad.optimize import optimize
+
+        draft = read_lattice(DATA / "wrist_draft_lattice.obj")
+        return [("wrist draft", draft), ("faithful-opt.", optimize(draft, mode="faithful").lattice),
+                ("default-opt.", optimize(draft, mode="default").lattice)]
+    return [("cylinder patch", patch(size))]
 
 
 def main() -> None:
@@ -48,8 +54,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"{'lattice':>15} {'edges':>6} {'bars':>5} {'method':>6} {'occt s':>8} {'manifold s':>10} {'ratio':>6} "
           f"{'vol diff %':>10} {'solids':>6} valid")
-    for size in args.sizes:
-        name, lattice = lattice_for(size)
+    for name, lattice in (x for size in args.sizes for x in lattices_for(size)):
         bars = prepare_bars(lattice)
         t_occt: dict[str, list[float]] = {m: [] for m in args.methods}
         t_mesh, res = [], {}

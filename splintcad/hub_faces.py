@@ -44,12 +44,12 @@ import numpy as np
 from OCP.BRep import BRep_Builder
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge
 from OCP.Geom import Geom_Circle, Geom_CylindricalSurface, Geom_Ellipse, Geom_Line, Geom_SphericalSurface
-from OCP.Geom2d import Geom2d_Line
+from OCP.Geom2d import Geom2d_BSplineCurve, Geom2d_Line
 from OCP.Geom2dAPI import Geom2dAPI_PointsToBSpline
 from OCP.GeomAbs import GeomAbs_C2
 from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Dir2d, gp_Elips, gp_Lin, gp_Pnt, gp_Pnt2d
 from OCP.TColgp import TColgp_Array1OfPnt2d
-from OCP.TColStd import TColStd_Array1OfReal
+from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal
 from OCP.TopAbs import TopAbs_FORWARD, TopAbs_REVERSED
 from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS_Edge, TopoDS_Face, TopoDS_Vertex, TopoDS_Wire
@@ -167,7 +167,7 @@ def _interpolate(uv: np.ndarray, t: np.ndarray):
     for i, ((u, v), ti) in enumerate(zip(uv.tolist(), t.tolist()), start=1):
         pts.SetValue(i, gp_Pnt2d(u, v))
         par.SetValue(i, ti)
-    fit = Geom2dAPI_PointsToBSpline(pts, par, 3, 8, GeomAbs_C2, 0.1 * FIT_ERROR_MM)
+    fit = Geom2dAPI_PointsToBSpline(pts, par, 5, 8, GeomAbs_C2, 0.1 * FIT_ERROR_MM)
     if not fit.IsDone():
         raise NotDirect("pcurve approximation failed")
     curve = fit.Curve()
@@ -178,6 +178,19 @@ def _interpolate(uv: np.ndarray, t: np.ndarray):
         knots.SetValue(i, t[0] + curve.Knot(i) * (t[-1] - t[0]))
     curve.SetKnots(knots)
     return curve
+
+
+def _mapped(pc, su: float, ou: float, sv: float):
+    """The 2D B-spline ``pc`` under (u, v) -> (su u + ou, sv v), same parameter."""
+    n = pc.NbPoles()
+    poles = TColgp_Array1OfPnt2d(1, n)
+    for i in range(1, n + 1):
+        p = pc.Pole(i)
+        poles.SetValue(i, gp_Pnt2d(su * p.X() + ou, sv * p.Y()))
+    knots, mults = TColStd_Array1OfReal(1, pc.NbKnots()), TColStd_Array1OfInteger(1, pc.NbKnots())
+    pc.Knots(knots)
+    pc.Multiplicities(mults)
+    return Geom2d_BSplineCurve(poles, knots, mults, pc.Degree())
 
 
 class _Surface:
@@ -493,11 +506,20 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
             t0 = float(np.mod(u0 - uk, _TWO_PI))
             t1 = t0 + (u1 - u0)
             e = hb.edge(curve.geom, t0, t1, va, vb)
-            hb.pcurve(e, _fit(curve, t0, t1, surfaces[k], u0 - 1e-9)[0], surfaces[k])
+            pc_k = _fit(curve, t0, t1, surfaces[k], u0 - 1e-9)[0]
+            hb.pcurve(e, pc_k, surfaces[k])
             uj0 = [p[0] for p in pieces[j] if p[2] == k and {vertex_at(j, p[0]), vertex_at(j, p[1])} == {va, vb}]
             if len(uj0) != 1:
                 raise NotDirect(f"bar {j} does not share the ellipse arc of bar {k}")
-            hb.pcurve(e, _fit(curve, t0, t1, surfaces[j], uj0[0] - 1e-6)[0], surfaces[j])
+            # The ellipse lies in the bisector plane, which mirrors bar k onto bar j: on bar j
+            # too its u runs linearly (slope +-1) in t and its outward distance is c cos t, so
+            # bar j's pcurve is bar k's under an affine map (exact on the B-spline poles).
+            ends = surfaces[j].uv(curve(np.array([t0, 0.5 * (t0 + t1), t1])), uj0[0] - 1e-6)
+            slope = (ends[2, 0] - ends[0, 0]) / (t1 - t0)
+            offset = ends[0, 0] - slope * t0
+            if abs(abs(slope) - 1.0) > 1e-9 or abs(ends[1, 0] - slope * 0.5 * (t0 + t1) - offset) > 1e-9:
+                raise NotDirect("an ellipse arc is not mirrored between its bars")
+            hb.pcurve(e, _mapped(pc_k, slope, offset - slope * (u0 - t0), sign[j] / sign[k]), surfaces[j])  # pc_k: u = t + u0 - t0
             edges[key] = (e, va, vb)
             chain.append((e, True))
         bottom.append(chain)

@@ -2,20 +2,24 @@
 
 Every bar is cut once, where its cross-section disk is clear of everything
 else (its midpoint when that is clear, :func:`plan_cuts`). A node's *hub* is
-its sphere fused with its bars' pieces on its side of the cuts; neighbouring
+its sphere united with its bars' pieces on its side of the cuts; neighbouring
 hubs then meet only on the cut disks, so the solid is the hubs' faces minus
-those disks, sewn along the cut circles: no boolean between hubs at all. Each
-hub fuse is small (a sphere and about six bar pieces) and the hubs are fused in
-parallel.
+those disks, sewn along the cut circles: no boolean between hubs at all.
 
-Why it is fast. OCCT recognises a cylinder-sphere intersection as a circle only
+A hub of one node whose bars share one radius is built face by face from
+closed-form curves (:mod:`splintcad.hub_faces`, about 13 ms); any other hub
+(a cluster, mixed radii, or one hub_faces refuses) is fused by OCCT (about
+150 ms). Both run in worker processes.
+
+Why the fuse is fast. OCCT recognises a cylinder-sphere intersection as a circle only
 when the cylinder's axis *location* is exactly the sphere's centre (the test in
 ``IntAna_QuadQuadGeo`` compares with 0.0); otherwise it walks and approximates
 a general quartic curve. A bar piece's cylinder is located at its own node, so
 every bar-sphere intersection in a hub is an exact circle, and every pair of
 bars at the node (same location, equal radii) an exact pair of ellipses.
 Measured on the paper's draft lattice: a sphere-bar fuse 35 ms -> 3-14 ms, a
-whole hub 280 ms -> 150-190 ms, the lattice 50 s -> 36 s (bench/bench_solid.py).
+whole hub 280 ms -> 150-190 ms, the lattice 50 s -> 36 s before direct hubs
+(bench/bench_solid.py).
 
 Clusters. Pieces of different nodes must touch nowhere but at their shared
 cut disk. Where a lattice is too tight for that (a bar with no clear place to
@@ -25,8 +29,9 @@ whole and it is fused as one piece. The contact test is conservative
 (capsules around the bars, sampled, plus a margin), and every cluster is then
 checked: one solid per mesh-union piece, volume within 1 % of the mesh union of
 the same primitives, and exactly one planar face, a full circle, per cut bar.
+Directly built hubs are covered by the final checks of the whole solid.
 A failure raises :class:`~splintcad.errors.StageError`, and build_solid falls
-back to its bisection tree.
+back to fusing every hub, then to its bisection tree.
 
 The two pieces of a cut bar share one frame (axis, seam direction), so their
 cut circles are the same curve with the same parameters, which the sewing
@@ -276,7 +281,7 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_S
     solids, total = [], 0.0
     for shell in _solid.subshapes(sew.SewedShape(), TopAbs_SHELL):
         sol = BRepBuilderAPI_MakeSolid(shell).Solid()
-        vol = _solid.volume_and_centre(sol)[0]
+        vol = _solid.volume_and_centre(sol, rel_error=1e-3)[0]
         # Hub faces keep their outward orientation; a shell sewn the other way round has negative volume.
         solids.append(sol if vol > 0 else sol.Reversed())
         total += abs(vol)
@@ -301,16 +306,38 @@ def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray) -> list:
                      g["d"][ks], g["seam"][ks], sign, v_cut)[0]
 
 
+def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
+    """Worker: build one-node hubs directly (their nodes, every bar's cut); return (BRep text of a
+    compound of their faces, the nodes that cannot be built directly and must be fused)."""
+    bars = _solid._BARS
+    assert bars is not None
+    nodes, cut = job
+    comp, builder = TopoDS_Compound(), BRep_Builder()
+    builder.MakeCompound(comp)
+    refused = []
+    for node in nodes.tolist():
+        try:
+            for f in _direct_hub(bars, node, cut):
+                builder.Add(comp, f)
+        except NotDirect:
+            refused.append(node)
+    return _solid._to_brep(comp), refused
+
+
+DIRECT_BATCH = 8
+"""One-node hubs per worker job (each takes about 13 ms; a job's round trip about 10 ms)."""
+
+
 def fuse_hubs(bars: _solid.BarSet, workers: int,
               direct: bool = True) -> tuple[TopoDS_Shape, float, tuple[float, int], dict]:
     """The solid of all bars by clusters of node hubs, sewn.
 
     Returns (shape, its volume mm^3, (mesh-union volume mm^3, mesh-union pieces), timings).
-    With ``direct``, one-node clusters are built face by face in this process
+    With ``direct``, one-node clusters are built face by face
     (:mod:`splintcad.hub_faces`); the rest, and the hubs that cannot be built
-    directly, are fused in ``workers`` processes, in a fixed order
-    (deterministic). One worker computes the mesh union of everything for the
-    final check meanwhile.
+    directly, are fused. Both run in ``workers`` processes, in a fixed order
+    (deterministic), and one worker computes the mesh union of everything for
+    the final check meanwhile.
     """
     import time
 
@@ -318,34 +345,34 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
     cut = plan_cuts(bars)
     label = plan_clusters(bars, cut)
     order = np.argsort(label, kind="stable")
-    clusters = [(c, cut) for c in np.split(order, np.cumsum(np.bincount(label))[:-1])]
-    single = [len(c[0]) == 1 for c in clusters] if direct else [False] * len(clusters)
+    clusters = [c for c in np.split(order, np.cumsum(np.bincount(label))[:-1])]
+    single = np.array([len(c) == 1 and direct for c in clusters])
     timing = {"clusters": len(clusters), "largest_cluster": int(np.bincount(label).max()),
               "plan_s": round(time.perf_counter() - t, 2)}
     pool = _solid.worker_pool(bars, workers)
-    run = (lambda jobs: map(run_cluster, jobs)) if pool is None else (
-        lambda jobs: pool.map(run_cluster, jobs, chunksize=1))
+
+    def run(fn, jobs):
+        return map(fn, jobs) if pool is None else pool.map(fn, jobs, chunksize=1)
+
     try:
         t = time.perf_counter()
         mesh_future = None if pool is None else pool.submit(_solid.mesh_union_volume)
         # Largest clusters first, so a big one does not finish last alone; sewn in plan order.
-        fused = sorted((c for c in range(len(clusters)) if not single[c]), key=lambda c: -len(clusters[c][0]))
-        done = run([clusters[c] for c in fused])
-        faces, late = [], []
-        for c in (c for c in range(len(clusters)) if single[c]):
-            try:
-                faces += _direct_hub(bars, int(clusters[c][0][0]), cut)
-            except NotDirect:
-                late.append(c)
-        timing["direct_hubs"] = sum(single) - len(late)
-        timing["direct_s"] = round(time.perf_counter() - t, 2)
-        parts = list(done) + list(run([clusters[c] for c in late]))
+        fused = sorted(np.nonzero(~single)[0].tolist(), key=lambda c: -len(clusters[c]))
+        fused_done = run(run_cluster, [(clusters[c], cut) for c in fused])
+        nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)
+        batches = [nodes[i:i + DIRECT_BATCH] for i in range(0, len(nodes), DIRECT_BATCH)]
+        direct_done = list(run(run_direct, [(b, cut) for b in batches]))
+        refused = [n for _, r in direct_done for n in r]
+        timing["direct_hubs"] = len(nodes) - len(refused)
+        parts = list(fused_done) + list(run(run_cluster, [(np.array([n]), cut) for n in refused]))
         mesh = _solid.mesh_union_volume() if mesh_future is None else mesh_future.result()
         timing["hubs_s"] = round(time.perf_counter() - t, 2)
     finally:
         if pool is not None:
             pool.shutdown()
     t = time.perf_counter()
+    faces = [f for text, _ in direct_done for f in _solid.subshapes(_solid._from_brep(text), TopAbs_FACE)]
     shape, volume = sew_clusters([_solid._from_brep(p[0]) for p in parts], faces)
     timing["sew_s"] = round(time.perf_counter() - t, 2)
     return shape, volume, mesh, timing
