@@ -5,7 +5,8 @@ centre c and m bar pieces of one radius r, each a cylinder whose axis runs
 through c. For that case every curve of the fused surface is known exactly, so
 the faces can be built directly instead of asking a boolean to find them
 (which costs OCCT about 150 ms per hub, most of it intersecting and
-classifying; building the faces here takes a few milliseconds).
+classifying; building the faces here takes about 11 ms, most of it fitting
+pcurves).
 
 The geometry. Let a_k be bar k's outward unit direction and measure a point of
 its cylinder by its angle u (about the bar's axis, from its seam direction) and
@@ -26,13 +27,21 @@ The sphere's faces are what the circle arcs leave: the sphere minus the caps
 x . a_k > h around the bars, bounded by loops of those same arcs.
 
 Every edge is made once and shared by its two faces, with a parameter curve
-(pcurve) on each: exact lines for the circles on their own cylinder, cubic
-interpolants (error about 1e-8 mm) elsewhere. The sphere's pole and seam are
-put inside the bars' caps, so no sphere face touches its seam or a pole and
-each face is a plain region of the sphere's parameter plane. Nodes where that
-is impossible (a bar-less side with no bar opposite, as at a lattice corner)
-or whose bars differ in radius raise :class:`NotDirect`, and the caller fuses
-those hubs with a boolean instead.
+(pcurve) on each: exact lines for the circles on their own cylinder and the
+seams; elsewhere B-splines of degree 5 to 8 fitted to ``FIT_ERROR_MM`` (checked
+between the samples), bar j's ellipse pcurve being bar k's under an exact
+affine map. Edge and vertex tolerance is ``TOLERANCE_MM``.
+
+The sphere's frame. Where it can, the sphere's poles and its seam half-circle
+lie inside the bars' caps, so no sphere face touches them and each face is a
+plain region of the sphere's parameter plane (outer loop counter-clockwise,
+holes clockwise). Where it cannot (bars on one side only, as at a lattice
+corner), one pole sits amid the bars and the seam's stretches through a face
+become edges (a meridian arc used twice) and a pole inside a face a degenerate
+edge, as OCCT's own spheres have. Bars of different radii at one node, and
+the rare configuration this module cannot build (a pcurve that will not fit,
+an arc shared inconsistently), raise :class:`NotDirect`; the caller fuses those
+hubs with a boolean instead.
 
 The caller (``hubs.fuse_hubs``) checks the whole solid (BRepCheck, solid count,
 volume against the mesh union), so a mistake here cannot pass silently.
@@ -72,6 +81,11 @@ _H = -1  # envelope piece on the sphere's circle (an index >= 0 is another bar: 
 
 class NotDirect(ValueError):
     """This hub's faces cannot be built directly; fuse it with a boolean instead."""
+
+
+def _cross(a, b) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs 10x more on one pair)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _pnt(x: np.ndarray) -> gp_Pnt:
@@ -149,7 +163,7 @@ class _Curve:
     def __init__(self, centre: np.ndarray, p: np.ndarray, q: np.ndarray):
         self.centre, self.p, self.q = centre, p, q
         lp, lq = np.linalg.norm(p), np.linalg.norm(q)
-        ax = gp_Ax2(_pnt(centre), _dir(np.cross(p, q)), _dir(p))
+        ax = gp_Ax2(_pnt(centre), _dir(_cross(p, q)), _dir(p))
         self.geom = Geom_Circle(gp_Circ(ax, lp)) if abs(lp - lq) < 1e-12 else Geom_Ellipse(gp_Elips(ax, lp, lq))
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
@@ -197,7 +211,7 @@ class _Surface:
     """A cylinder or sphere about centre c with frame (x, y, z): its OCCT surface and (u, v) of points."""
 
     def __init__(self, centre: np.ndarray, x: np.ndarray, z: np.ndarray, radius: float, sphere: bool):
-        self.centre, self.x, self.z, self.y = centre, x, z, np.cross(z, x)
+        self.centre, self.x, self.z, self.y = centre, x, z, _cross(z, x)
         self.radius, self.sphere = radius, sphere
         ax = gp_Ax3(_pnt(centre), _dir(z), _dir(x))
         self.geom = Geom_SphericalSurface(ax, radius) if sphere else Geom_CylindricalSurface(ax, radius)
@@ -205,7 +219,8 @@ class _Surface:
     def uv(self, pts: np.ndarray, u_lo: float) -> np.ndarray:
         """(n, 2) parameters of points on the surface, u continuous and starting in [u_lo, u_lo + 2 pi)."""
         q = pts - self.centre
-        u = np.unwrap(np.arctan2(q @ self.y, q @ self.x))
+        u = np.arctan2(q @ self.y, q @ self.x)
+        u[1:] -= _TWO_PI * np.cumsum(np.round(np.diff(u) / _TWO_PI))  # unwrapped
         u += _TWO_PI * np.ceil((u_lo - u[0]) / _TWO_PI)
         w = q @ self.z
         v = np.arcsin(np.clip(w / self.radius, -1.0, 1.0)) if self.sphere else w
@@ -301,9 +316,9 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np
     alpha = np.arccos(cos_alpha)
     fallback, fallback_score = None, -np.inf
     for z in poles:
-        e1 = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 = _cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
         e1 /= np.linalg.norm(e1)
-        e2 = np.cross(z, e1)
+        e2 = _cross(z, e1)
         rim = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2  # (36, 3) seam directions
         pts = (np.cos(theta)[None, :, None] * z + np.sin(theta)[None, :, None] * rim[:, None, :])  # (36, 37, 3)
         depth = (pts @ a.T).max(axis=2).min(axis=1) - cos_alpha  # worst point of each meridian
@@ -413,171 +428,201 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     Returns the faces (m cylinder faces and the sphere's faces, with shared
     edges) and the m cut-circle edges, which are the hub's only free edges.
     """
-    r, big_r = float(bar_radius), float(node_radius)
-    if not r < big_r:
-        raise NotDirect("the node sphere is not larger than its bars")
-    c = np.asarray(centre, float)
-    m = len(d)
-    a = sign[:, None] * d
-    y = np.cross(d, seam)
-    h = float(np.sqrt(big_r ** 2 - r ** 2))
-    if np.any(sign * v_cut <= h):
-        raise NotDirect("a cut lies inside the node sphere")
-    cb, ub = _bumps(a, seam, y, r)
+    hub = _Hub(np.asarray(centre, float), float(node_radius), float(bar_radius), d, seam, sign, v_cut)
+    bottoms, arcs = hub.envelope_edges()
+    faces, cuts = hub.bar_faces(bottoms)
+    return faces + hub.sphere_faces(arcs), cuts
 
-    def point(k: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-        return c + w[:, None] * a[k] + r * (np.cos(u)[:, None] * seam[k] + np.sin(u)[:, None] * y[k])
 
-    def envelope(k: int, u: np.ndarray) -> np.ndarray:
-        return _envelope_value(np.atleast_1d(u), h, cb[k], ub[k]).max(axis=1)
+class _Hub:
+    """One hub's geometry (numpy) and its shared vertices and edges (OCCT), built in steps."""
 
-    # First pass: where every bar's seam (u = 0) meets its envelope, and whose
-    # ellipse that is; the other bar of that ellipse must break there too.
-    extra: list[list[float]] = [[] for _ in range(m)]
-    for k in range(m):
-        vals = _envelope_value(np.zeros(1), h, cb[k], ub[k])[0]
-        j = int(np.argmax(vals)) - 1
-        if j != _H:
-            q = point(k, np.zeros(1), vals[j + 1:j + 2])[0] - c
-            extra[j].append(float(np.mod(np.arctan2(q @ y[j], q @ seam[j]), _TWO_PI)))
-    # Where the sphere's seam half-circle crosses a cap circle outside the other
-    # caps (only when no seam fits inside the caps): the arc breaks there.
-    (z, x), clear = _sphere_frame(a, h / big_r)
-    sph = _Surface(c, x, z, big_r, sphere=True)
-    seam_breaks: list[tuple[int, float]] = []
-    if not clear:
-        for k in range(m):
+    def __init__(self, c, big_r, r, d, seam, sign, v_cut):
+        if not r < big_r:
+            raise NotDirect("the node sphere is not larger than its bars")
+        self.c, self.big_r, self.r, self.d, self.seam, self.sign, self.v_cut = c, big_r, r, d, seam, sign, v_cut
+        self.m = len(d)
+        self.a = sign[:, None] * d  # outward directions
+        self.y = np.cross(d, seam)
+        self.h = float(np.sqrt(big_r ** 2 - r ** 2))
+        if np.any(sign * v_cut <= self.h):
+            raise NotDirect("a cut lies inside the node sphere")
+        self.cb, self.ub = _bumps(self.a, seam, self.y, r)
+        (z, x), self.clear = _sphere_frame(self.a, self.h / big_r)
+        self.sph = _Surface(c, x, z, big_r, sphere=True)
+        self.surfaces = [_Surface(c, seam[k], d[k], r, sphere=False) for k in range(self.m)]
+        self.hb = _HubBuilder()
+        extra, self.seam_breaks = self._breaks()
+        self.pieces = [_pieces(self.h, self.cb[k], self.ub[k], np.array(extra[k])) for k in range(self.m)]
+        if any(self.envelope(k, np.linspace(0, _TWO_PI, 64)).max() >= sign[k] * v_cut[k] for k in range(self.m)):
+            raise NotDirect("a cut disk is not clear of the other bars")
+        self._vertices()
+
+    def point(self, k: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Points of bar k's cylinder at angles u and outward distances w."""
+        return self.c + w[:, None] * self.a[k] + self.r * (np.cos(u)[:, None] * self.seam[k]
+                                                           + np.sin(u)[:, None] * self.y[k])
+
+    def envelope(self, k: int, u) -> np.ndarray:
+        return _envelope_value(np.atleast_1d(u), self.h, self.cb[k], self.ub[k]).max(axis=1)
+
+    def _breaks(self) -> tuple[list[list[float]], list[tuple[int, float]]]:
+        """Extra breakpoints of each bar's envelope, and the sphere-seam crossings among them.
+
+        Every bar's seam point (u = 0) on an ellipse must be a vertex of the other
+        bar of that ellipse too. And where the sphere's seam half-circle has to
+        cross a face (``not self.clear``), it meets cap circles outside the other
+        caps: the arcs break there.
+        """
+        extra: list[list[float]] = [[] for _ in range(self.m)]
+        for k in range(self.m):
+            vals = _envelope_value(np.zeros(1), self.h, self.cb[k], self.ub[k])[0]
+            j = int(np.argmax(vals)) - 1
+            if j != _H:
+                q = self.point(k, np.zeros(1), vals[j + 1:j + 2])[0] - self.c
+                extra[j].append(float(np.mod(np.arctan2(q @ self.y[j], q @ self.seam[j]), _TWO_PI)))
+        crossings: list[tuple[int, float]] = []
+        if self.clear:
+            return extra, crossings
+        sy, sx, r, h = self.sph.y, self.sph.x, self.r, self.h
+        for k in range(self.m):
             # q(u) = h a_k + r (cos u X + sin u Y) on the half-plane q . y_s = 0, q . x_s > 0.
-            aa, bb, cc = r * seam[k] @ sph.y, r * y[k] @ sph.y, h * a[k] @ sph.y
+            aa, bb, cc = r * self.seam[k] @ sy, r * self.y[k] @ sy, h * self.a[k] @ sy
             rho = np.hypot(aa, bb)
             if abs(cc) >= rho:
                 continue
             for u in np.mod(np.arctan2(bb, aa) + np.array([1.0, -1.0]) * np.arccos(-cc / rho), _TWO_PI):
-                on_x = (h * a[k] + r * (np.cos(u) * seam[k] + np.sin(u) * y[k])) @ sph.x > 0
-                if on_x and envelope(k, u)[0] <= h + 1e-12:
+                on_x = (h * self.a[k] + r * (np.cos(u) * self.seam[k] + np.sin(u) * self.y[k])) @ sx > 0
+                if on_x and self.envelope(k, u)[0] <= h + 1e-12:
                     extra[k].append(float(u))
-                    seam_breaks.append((k, float(u)))
-    pieces = [_pieces(h, cb[k], ub[k], np.array(extra[k])) for k in range(m)]
-    if any(max(envelope(k, np.linspace(0, _TWO_PI, 64))) >= sign[k] * v_cut[k] for k in range(m)):
-        raise NotDirect("a cut disk is not clear of the other bars")
+                    crossings.append((k, float(u)))
+        return extra, crossings
 
-    # Vertices: every piece start, merged across bars (a triple point is found from two or three sides).
-    starts = [(k, p[0]) for k in range(m) for p in pieces[k]]
-    xyz = np.array([point(k, np.array([u]), envelope(k, u))[0] for k, u in starts])
-    pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, r), output_type="ndarray")
-    n = len(xyz)
-    lab = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
-                               directed=False)[1] if len(pairs) else np.arange(n)
-    hb = _HubBuilder()
-    vid = [hb.vertex(xyz[np.nonzero(lab == g)[0][0]]) for g in range(lab.max() + 1)]
-    at: dict[tuple[int, float], int] = {s: vid[lab[i]] for i, s in enumerate(starts)}
+    def _vertices(self) -> None:
+        """One vertex per piece start, merged across bars (a triple point is found from two or three)."""
+        starts = [(k, p[0]) for k in range(self.m) for p in self.pieces[k]]
+        xyz = np.array([self.point(k, np.array([u]), self.envelope(k, u))[0] for k, u in starts])
+        pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, self.r), output_type="ndarray")
+        n = len(xyz)
+        lab = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+                                   directed=False)[1] if len(pairs) else np.arange(n)
+        vid = [self.hb.vertex(xyz[np.nonzero(lab == g)[0][0]]) for g in range(lab.max() + 1)]
+        self._at = {s: vid[lab[i]] for i, s in enumerate(starts)}
 
-    def vertex_at(k: int, u: float) -> int:
-        return at[(k, 0.0 if u >= _TWO_PI else u)]
+    def vertex_at(self, k: int, u: float) -> int:
+        return self._at[(k, 0.0 if u >= _TWO_PI else u)]
 
-    surfaces = [_Surface(c, seam[k], d[k], r, sphere=False) for k in range(m)]
-    edges: dict[tuple, tuple[TopoDS_Edge, int, int]] = {}  # key -> (edge, first vertex, last vertex)
-    bottom: list[list[tuple[TopoDS_Edge, bool]]] = []  # per bar: envelope edges in increasing u
-    arcs: list[tuple] = []  # the sphere's circle arcs: (edge, curve, u0, u1, walked forward by the sphere)
-    for k in range(m):
-        chain = []
-        for u0, u1, j in pieces[k]:
-            va, vb = vertex_at(k, u0), vertex_at(k, u1)
-            if j == _H:
-                curve = _Curve(c + h * a[k], r * seam[k], r * y[k])
-                e = hb.edge(curve.geom, u0, u1, va, vb)
-                hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, sign[k] * h), gp_Dir2d(1.0, 0.0)), surfaces[k])
-                # The sphere walks it the other way round from this bar's face
-                # (which walks it forward, u0 -> u1, when the bar points away).
-                arcs.append((e, curve, u0, u1, sign[k] < 0))
-                chain.append((e, True))
-                continue
-            key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
-            if key in edges:
-                e, first, _ = edges.pop(key)
-                chain.append((e, first == va))
-                continue
-            # Bar j's ellipse in bar k's frame: parameter t = u - u_kj, outward distance c_kj cos t.
-            uk = ub[k, j]
-            xk = np.cos(uk) * seam[k] + np.sin(uk) * y[k]
-            yk = -np.sin(uk) * seam[k] + np.cos(uk) * y[k]
-            curve = _Curve(c, r * xk + cb[k, j] * a[k], r * yk)
-            # OCCT keeps a periodic curve's edge range in [0, 2 pi); so must the pcurves.
-            t0 = float(np.mod(u0 - uk, _TWO_PI))
-            t1 = t0 + (u1 - u0)
-            e = hb.edge(curve.geom, t0, t1, va, vb)
-            pc_k = _fit(curve, t0, t1, surfaces[k], u0 - 1e-9)[0]
-            hb.pcurve(e, pc_k, surfaces[k])
-            uj0 = [p[0] for p in pieces[j] if p[2] == k and {vertex_at(j, p[0]), vertex_at(j, p[1])} == {va, vb}]
-            if len(uj0) != 1:
-                raise NotDirect(f"bar {j} does not share the ellipse arc of bar {k}")
-            # The ellipse lies in the bisector plane, which mirrors bar k onto bar j: on bar j
-            # too its u runs linearly (slope +-1) in t and its outward distance is c cos t, so
-            # bar j's pcurve is bar k's under an affine map (exact on the B-spline poles).
-            ends = surfaces[j].uv(curve(np.array([t0, 0.5 * (t0 + t1), t1])), uj0[0] - 1e-6)
-            slope = (ends[2, 0] - ends[0, 0]) / (t1 - t0)
-            offset = ends[0, 0] - slope * t0
-            if abs(abs(slope) - 1.0) > 1e-9 or abs(ends[1, 0] - slope * 0.5 * (t0 + t1) - offset) > 1e-9:
-                raise NotDirect("an ellipse arc is not mirrored between its bars")
-            hb.pcurve(e, _mapped(pc_k, slope, offset - slope * (u0 - t0), sign[j] / sign[k]), surfaces[j])  # pc_k: u = t + u0 - t0
-            edges[key] = (e, va, vb)
-            chain.append((e, True))
-        bottom.append(chain)
-    if edges:
-        raise NotDirect(f"{len(edges)} ellipse arcs were found from one bar only")
+    def envelope_edges(self) -> tuple[list[list[tuple[TopoDS_Edge, bool]]], list[tuple]]:
+        """Per bar, its envelope's edges in increasing u (edge, forward); and the sphere's circle arcs
+        (edge, curve, u0, u1, walked forward by the sphere)."""
+        hb, c, r, h = self.hb, self.c, self.r, self.h
+        edges: dict[tuple, tuple[TopoDS_Edge, int]] = {}  # an ellipse arc made from one bar, for the other
+        bottoms, arcs = [], []
+        for k in range(self.m):
+            chain = []
+            for u0, u1, j in self.pieces[k]:
+                va, vb = self.vertex_at(k, u0), self.vertex_at(k, u1)
+                if j == _H:
+                    curve = _Curve(c + h * self.a[k], r * self.seam[k], r * self.y[k])
+                    e = hb.edge(curve.geom, u0, u1, va, vb)
+                    hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, self.sign[k] * h), gp_Dir2d(1.0, 0.0)), self.surfaces[k])
+                    # The sphere walks it the other way round from this bar's face
+                    # (which walks it forward, u0 -> u1, when the bar points away).
+                    arcs.append((e, curve, u0, u1, self.sign[k] < 0))
+                    chain.append((e, True))
+                    continue
+                key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
+                if key in edges:
+                    e, first = edges.pop(key)
+                    chain.append((e, first == va))
+                    continue
+                edges[key] = (self._ellipse_edge(k, j, u0, u1, va, vb), va)
+                chain.append((edges[key][0], True))
+            bottoms.append(chain)
+        if edges:
+            raise NotDirect(f"{len(edges)} ellipse arcs were found from one bar only")
+        return bottoms, arcs
 
-    # Bar faces: the annulus between the envelope and the cut circle, with a seam edge at u = 0.
-    faces, cuts = [], []
-    for k in range(m):
-        v_env = sign[k] * float(envelope(k, 0.0)[0])
-        v_top = float(v_cut[k])
-        cut_curve = _Curve(c + v_top * d[k], r * seam[k], r * y[k])
-        vc = hb.vertex(cut_curve(np.zeros(1))[0])
-        cut = hb.edge(cut_curve.geom, 0.0, _TWO_PI, vc, vc)
-        hb.pcurve(cut, Geom2d_Line(gp_Pnt2d(0.0, v_top), gp_Dir2d(1.0, 0.0)), surfaces[k])
-        ve = vertex_at(k, 0.0)
-        lo, hi = (ve, vc) if v_env < v_top else (vc, ve)
-        line = Geom_Line(gp_Lin(_pnt(c + r * seam[k]), _dir(d[k])))
-        seam_edge = hb.edge(line, min(v_env, v_top), max(v_env, v_top), lo, hi)
-        hb.b.UpdateEdge(seam_edge, Geom2d_Line(gp_Pnt2d(_TWO_PI, 0.0), gp_Dir2d(0.0, 1.0)),
-                        Geom2d_Line(gp_Pnt2d(0.0, 0.0), gp_Dir2d(0.0, 1.0)), surfaces[k].geom,
-                        TopLoc_Location(), TOLERANCE_MM)
-        # Counter-clockwise in (u, v): bottom left to right, up at u = 2 pi, top right to left, down at u = 0.
-        if sign[k] > 0:
-            loop = bottom[k] + [(seam_edge, True), (cut, False), (seam_edge, False)]
-        else:
-            top = [(e, not fwd) for e, fwd in reversed(bottom[k])]
-            loop = [(cut, True), (seam_edge, True)] + top + [(seam_edge, False)]
-        faces.append(hb.face(surfaces[k], [loop]))
-        cuts.append(cut)
+    def _ellipse_edge(self, k: int, j: int, u0: float, u1: float, va: int, vb: int) -> TopoDS_Edge:
+        """The arc u0..u1 of bar j's ellipse on bar k, with its pcurves on both bars."""
+        uk = self.ub[k, j]
+        xk = np.cos(uk) * self.seam[k] + np.sin(uk) * self.y[k]
+        yk = -np.sin(uk) * self.seam[k] + np.cos(uk) * self.y[k]
+        # In bar k's frame: parameter t = u - u_kj, outward distance c_kj cos t.
+        curve = _Curve(self.c, self.r * xk + self.cb[k, j] * self.a[k], self.r * yk)
+        # OCCT keeps a periodic curve's edge range in [0, 2 pi); so must the pcurves.
+        t0 = float(np.mod(u0 - uk, _TWO_PI))
+        t1 = t0 + (u1 - u0)
+        e = self.hb.edge(curve.geom, t0, t1, va, vb)
+        pc_k = _fit(curve, t0, t1, self.surfaces[k], u0 - 1e-9)[0]  # its u is t + u0 - t0
+        self.hb.pcurve(e, pc_k, self.surfaces[k])
+        uj0 = [p[0] for p in self.pieces[j]
+               if p[2] == k and {self.vertex_at(j, p[0]), self.vertex_at(j, p[1])} == {va, vb}]
+        if len(uj0) != 1:
+            raise NotDirect(f"bar {j} does not share the ellipse arc of bar {k}")
+        # The ellipse lies in the bisector plane, which mirrors bar k onto bar j: on bar j
+        # too its u runs linearly (slope +-1) in t and its outward distance is c cos t, so
+        # bar j's pcurve is bar k's under an affine map (exact on the B-spline poles).
+        ends = self.surfaces[j].uv(curve(np.array([t0, 0.5 * (t0 + t1), t1])), uj0[0] - 1e-6)
+        slope = (ends[2, 0] - ends[0, 0]) / (t1 - t0)
+        offset = ends[0, 0] - slope * t0
+        if abs(abs(slope) - 1.0) > 1e-9 or abs(ends[1, 0] - slope * 0.5 * (t0 + t1) - offset) > 1e-9:
+            raise NotDirect("an ellipse arc is not mirrored between its bars")
+        pc_j = _mapped(pc_k, slope, offset - slope * (u0 - t0), self.sign[j] / self.sign[k])
+        self.hb.pcurve(e, pc_j, self.surfaces[j])
+        return e
 
-    # Sphere faces: the circle arcs, plus (when the seam crosses a face) the
-    # seam's stretches in the face and the south pole's degenerate edge, chained
-    # in the (u, v) plane with the face on their left.
-    uses: list[tuple[TopoDS_Edge, bool, np.ndarray]] = []  # (edge, forward, (u, v) polyline as walked)
-    for e, curve, u0, u1, forward in arcs:
-        rough = sph.uv(curve(np.linspace(u0, u1, 33)), 0.0)[:, 0]  # continuous u
-        shift = np.mod(rough[16], _TWO_PI) - rough[16]  # no arc crosses the seam inside: its middle fixes u
-        pc, uv = _fit(curve, u0, u1, sph, rough[0] + shift - 1e-9)
-        if uv[:, 0].min() < -1e-9 or uv[:, 0].max() > _TWO_PI + 1e-9:
-            raise NotDirect("a sphere arc crosses the seam")
-        hb.pcurve(e, pc, sph)
-        uses.append((e, forward, uv if forward else uv[::-1]))
-    if not clear:
-        uses += _seam_edges(hb, sph, [vertex_at(k, u) for k, u in seam_breaks],
-                            south_in_face=(a @ -z).max() <= h / big_r)
-    loops = _chain(uses)
-    outer = [lp for lp in loops if _polygon_area(lp[1]) > 0]
-    holes = [lp for lp in loops if _polygon_area(lp[1]) <= 0]
-    wires: list[list] = [[lp[0]] for lp in outer]
-    areas = [_polygon_area(lp[1]) for lp in outer]
-    for loop, uv in holes:
-        around = [i for i, lp in enumerate(outer) if _inside(uv[0], lp[1])]
-        if not around:
-            raise NotDirect("a sphere hole lies in no face")
-        wires[min(around, key=lambda i: areas[i])].append(loop)
-    faces += [hb.face(sph, w) for w in wires]
-    return faces, cuts
+    def bar_faces(self, bottoms) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
+        """Each bar's face, the annulus between its envelope and its cut circle (seam edge at u = 0)."""
+        hb, faces, cuts = self.hb, [], []
+        for k in range(self.m):
+            d, seam, y, r, surf = self.d[k], self.seam[k], self.y[k], self.r, self.surfaces[k]
+            v_env = self.sign[k] * float(self.envelope(k, 0.0)[0])
+            v_top = float(self.v_cut[k])
+            cut_curve = _Curve(self.c + v_top * d, r * seam, r * y)
+            vc = hb.vertex(cut_curve(np.zeros(1))[0])
+            cut = hb.edge(cut_curve.geom, 0.0, _TWO_PI, vc, vc)
+            hb.pcurve(cut, Geom2d_Line(gp_Pnt2d(0.0, v_top), gp_Dir2d(1.0, 0.0)), surf)
+            ve = self.vertex_at(k, 0.0)
+            lo, hi = (ve, vc) if v_env < v_top else (vc, ve)
+            line = Geom_Line(gp_Lin(_pnt(self.c + r * seam), _dir(d)))
+            seam_edge = hb.edge(line, min(v_env, v_top), max(v_env, v_top), lo, hi)
+            hb.b.UpdateEdge(seam_edge, Geom2d_Line(gp_Pnt2d(_TWO_PI, 0.0), gp_Dir2d(0.0, 1.0)),
+                            Geom2d_Line(gp_Pnt2d(0.0, 0.0), gp_Dir2d(0.0, 1.0)), surf.geom,
+                            TopLoc_Location(), TOLERANCE_MM)
+            # Counter-clockwise in (u, v): bottom left to right, up at u = 2 pi, top right to left, down at u = 0.
+            if self.sign[k] > 0:
+                loop = bottoms[k] + [(seam_edge, True), (cut, False), (seam_edge, False)]
+            else:
+                top = [(e, not fwd) for e, fwd in reversed(bottoms[k])]
+                loop = [(cut, True), (seam_edge, True)] + top + [(seam_edge, False)]
+            faces.append(hb.face(surf, [loop]))
+            cuts.append(cut)
+        return faces, cuts
 
-
-
+    def sphere_faces(self, arcs) -> list[TopoDS_Face]:
+        """The sphere's faces: the circle arcs, plus (when the seam crosses a face) the seam's stretches
+        in the face and the south pole's degenerate edge, chained in the (u, v) plane, face on the left."""
+        sph, uses = self.sph, []
+        for e, curve, u0, u1, forward in arcs:
+            rough = sph.uv(curve(np.linspace(u0, u1, 33)), 0.0)[:, 0]  # continuous u
+            shift = np.mod(rough[16], _TWO_PI) - rough[16]  # no arc crosses the seam inside: its middle fixes u
+            pc, uv = _fit(curve, u0, u1, sph, rough[0] + shift - 1e-9)
+            if uv[:, 0].min() < -1e-9 or uv[:, 0].max() > _TWO_PI + 1e-9:
+                raise NotDirect("a sphere arc crosses the seam")
+            self.hb.pcurve(e, pc, sph)
+            uses.append((e, forward, uv if forward else uv[::-1]))
+        if not self.clear:
+            uses += _seam_edges(self.hb, sph, [self.vertex_at(k, u) for k, u in self.seam_breaks],
+                                south_in_face=(self.a @ -sph.z).max() <= self.h / self.big_r)
+        loops = _chain(uses)
+        outer = [lp for lp in loops if _polygon_area(lp[1]) > 0]
+        holes = [lp for lp in loops if _polygon_area(lp[1]) <= 0]
+        wires: list[list] = [[lp[0]] for lp in outer]
+        areas = [_polygon_area(lp[1]) for lp in outer]
+        for loop, uv in holes:
+            around = [i for i, lp in enumerate(outer) if _inside(uv[0], lp[1])]
+            if not around:
+                raise NotDirect("a sphere hole lies in no face")
+            wires[min(around, key=lambda i: areas[i])].append(loop)
+        return [self.hb.face(sph, w) for w in wires]
