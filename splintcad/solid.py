@@ -620,6 +620,8 @@ class SolidResult:
         seconds: wall time of the build, checks included.
         method: how it was built, e.g. ``"bisection-tree leaf=8 workers=2"``.
         attempts: the failed attempts before the one that worked, with their errors.
+        route: the route's own counts and times, e.g. for the hubs ``clusters``,
+            ``direct_hubs`` (built without a boolean), ``hubs_s``, ``sew_s``.
     """
 
     part: object
@@ -631,6 +633,7 @@ class SolidResult:
     seconds: float
     method: str
     attempts: tuple[str, ...] = ()
+    route: dict = field(default_factory=dict)
 
     @property
     def volume_error(self) -> float:
@@ -648,6 +651,7 @@ class SolidResult:
             "seconds": round(self.seconds, 2),
             "method": self.method,
             "failed_attempts": list(self.attempts),
+            "route": dict(self.route),
             "cleanup": self.bars.summary(),
         }
 
@@ -810,9 +814,9 @@ def build_solid(
             label = f"bisection-tree leaf={leaf} workers={workers}" + (f" fuzzy={fuzzy:g}" if fuzzy else "")
         try:
             if how.endswith("hubs"):
-                shape, vol, (mv, mesh_parts), _timing = fuse_hubs(bars, workers, direct=how == "direct hubs")
+                shape, vol, (mv, mesh_parts), timing = fuse_hubs(bars, workers, direct=how == "direct hubs")
             else:
-                shape, (mv, mesh_parts), _timing = _fuse_tree(bars, leaf, workers, fuzzy)
+                shape, (mv, mesh_parts), timing = _fuse_tree(bars, leaf, workers, fuzzy)
                 vol = volume_and_centre(shape)[0]
             if not is_valid(shape):
                 raise StageError("BRepCheck_Analyzer: the fused solid is not valid")
@@ -831,5 +835,6 @@ def build_solid(
             continue
         part = Part(shape)
         part.label = "splint"
-        return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, label, tuple(failures))
+        return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, label, tuple(failures),
+                           timing)
     raise StageError("could not fuse the lattice into a valid solid:\n  " + "\n  ".join(failures))

@@ -85,11 +85,12 @@ def test_bars_of_different_radius_are_left_to_the_fuse():
     res = build_solid(bars, method="hubs", workers=1)  # the two nodes of bar 0 are fused, the rest direct
     assert res.valid and res.solids == 1 and abs(res.volume_error) < 0.01
     assert "built directly" in res.method and not res.attempts
+    assert res.route["direct_hubs"] == len(bars.nodes) - 2
 
 
 def test_direct_hubs_are_deterministic():
     lattice = cylinder_lattice(4, 3, 13.0, 40.0)
     one = build_solid(lattice, method="hubs", workers=1)
     two = build_solid(lattice, method="hubs", workers=1)
-    assert "built directly" in one.method
+    assert "built directly" in one.method and one.route["direct_hubs"] == len(one.bars.nodes)
     assert solid._to_brep(one.part.wrapped) == solid._to_brep(two.part.wrapped)
