@@ -13,9 +13,11 @@ sphere; the union of all of them is the splint. Routes:
     hubs. A hub of one node with equal bars is built face by face from its
     closed-form intersection curves (:mod:`splintcad.hub_faces`, a few ms, no
     boolean at all); nodes too close to be kept apart are fused together as a
-    cluster in worker processes. On the paper's draft the hubs take 19 s
-    against the tree's 50 s, and on our faithful-optimised wrist lattice they
-    held where all three tree attempts broke (7 to 14 solids). Should the
+    cluster in worker processes. On the lattice our optimiser makes of the
+    paper's draft the hubs take 4.7 s against the tree's 47 s (2.7x a
+    manifold3d union of the same bars), on the draft itself 21 s against 47 s,
+    and on our faithful-optimised wrist lattice they held where all three tree
+    attempts broke (7 to 14 solids). Should the
     directly built hubs fail the final checks, every hub is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
     leaves (``leaf_size`` primitives), each leaf fused in a worker process,
