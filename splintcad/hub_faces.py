@@ -67,7 +67,7 @@ from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 
 TOLERANCE_MM = 1e-6
-"""Tolerance given to the hub's vertices and edges (the pcurves are good to about 1e-8 mm)."""
+"""Tolerance given to the hub's vertices and edges (the pcurves are good to FIT_ERROR_MM)."""
 
 FIT_ERROR_MM = 2e-7
 """What a pcurve may be off by (mm on the surface, checked between samples), well below TOLERANCE_MM."""
@@ -170,7 +170,7 @@ class _Curve:
         return self.centre + np.cos(t)[:, None] * self.p + np.sin(t)[:, None] * self.q
 
 
-def _interpolate(uv: np.ndarray, t: np.ndarray):
+def _approximate(uv: np.ndarray, t: np.ndarray):
     """A 2D B-spline approximating (u, v) samples at curve parameters t.
 
     Degree up to 8, so few poles: BRepCheck's curve-on-surface test costs about
@@ -266,29 +266,21 @@ class _HubBuilder:
         return f
 
 
-def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float, wrap: bool = False):
-    """The pcurve of ``curve`` (t0..t1) on ``surf``, and its sampled (u, v) points.
+def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
+    """The pcurve of ``curve`` (t0..t1) on ``surf``, its u starting in [u_lo, u_lo + 2 pi), and its
+    sampled (u, v) points.
 
     Fitted through 17 samples, then checked halfway between them; the samples
     double until the pcurve is within ``FIT_ERROR_MM`` (measured on the
-    surface) of the curve there. ``wrap`` takes u modulo 2 pi (the sphere,
-    whose seam no arc crosses).
+    surface) of the curve there.
     """
-    def uv_at(t: np.ndarray) -> np.ndarray:
-        uv = surf.uv(curve(t), u_lo)
-        if wrap:
-            uv[:, 0] = np.mod(uv[:, 0], _TWO_PI)
-        return uv
-
     scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])  # mm per unit of u, v (at most)
     n = 17
     while True:
         t_all = np.linspace(t0, t1, 2 * n - 1)  # the samples and the points halfway, in one unwrapped run
-        uv_all = uv_at(t_all)
-        if wrap and np.abs(np.diff(uv_all[:, 0])).max() > np.pi:
-            raise NotDirect("a sphere arc crosses the seam")
+        uv_all = surf.uv(curve(t_all), u_lo)
         t, uv = t_all[::2], uv_all[::2]
-        pc = _interpolate(uv, t)
+        pc = _approximate(uv, t)
         got = np.array([(p.X(), p.Y()) for p in map(pc.Value, t_all[1::2].tolist())])
         err = float((np.abs(got - uv_all[1::2]) * scale).max())
         if err <= FIT_ERROR_MM:

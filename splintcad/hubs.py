@@ -7,7 +7,7 @@ hubs then meet only on the cut disks, so the solid is the hubs' faces minus
 those disks, sewn along the cut circles: no boolean between hubs at all.
 
 A hub of one node whose bars share one radius is built face by face from
-closed-form curves (:mod:`splintcad.hub_faces`, about 13 ms); any other hub
+closed-form curves (:mod:`splintcad.hub_faces`, about 11 ms); any other hub
 (a cluster, mixed radii, or one hub_faces refuses) is fused by OCCT (about
 150 ms). Both run in worker processes.
 
@@ -325,7 +325,7 @@ def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
 
 
 DIRECT_BATCH = 8
-"""One-node hubs per worker job (each takes about 13 ms; a job's round trip about 10 ms)."""
+"""One-node hubs per worker job (each takes about 11 ms to build and 1.3 ms to pass as BRep text)."""
 
 
 def fuse_hubs(bars: _solid.BarSet, workers: int,
@@ -345,7 +345,7 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
     cut = plan_cuts(bars)
     label = plan_clusters(bars, cut)
     order = np.argsort(label, kind="stable")
-    clusters = [c for c in np.split(order, np.cumsum(np.bincount(label))[:-1])]
+    clusters = list(np.split(order, np.cumsum(np.bincount(label))[:-1]))
     single = np.array([len(c) == 1 and direct for c in clusters])
     timing = {"clusters": len(clusters), "largest_cluster": int(np.bincount(label).max()),
               "plan_s": round(time.perf_counter() - t, 2)}
