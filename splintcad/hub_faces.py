@@ -293,37 +293,39 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
 def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
     """Pole and seam directions of the node's sphere, and whether the seam lies inside the caps.
 
-    Best: both poles and the whole seam half-circle inside the bars' caps, by
-    ``POLE_MARGIN`` (the poles along a bar, the seam at one of 36 azimuths),
-    so no face touches them. Where no such frame exists (bars on one side only,
-    as at a lattice corner) one pole goes to the middle of the bars and the
-    other, in the face, as far from every cap circle as the candidates allow:
-    a pcurve near a pole turns fast.
+    Candidate poles: the bars' directions, the mid-directions of pairs of bars
+    and their mean. Best: both poles and the whole seam half-circle inside the
+    caps by ``POLE_MARGIN`` (the seam at one of 36 azimuths), so no face touches
+    them; of those frames, the one whose poles lie farthest (in angle) from every
+    cap circle, since a pcurve near a pole turns fast. Where no frame has the seam
+    inside (bars on one side only, as at a lattice corner), the north pole must
+    still be in a cap, and the poles as far from the circles as can be.
     """
-    best, frame = -np.inf, None
     theta = np.linspace(0.0, np.pi, 37)
     phi = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
-    mean = a.sum(axis=0)
-    poles = np.vstack([a, mean / np.linalg.norm(mean)]) if np.linalg.norm(mean) > 1e-6 else a
+    i, j = np.triu_indices(len(a), 1)
+    poles = np.vstack([a, a[i] + a[j], a.sum(axis=0)[None, :]])
+    norm = np.linalg.norm(poles, axis=1)
+    poles = poles[norm > 1e-6] / norm[norm > 1e-6, None]
     alpha = np.arccos(cos_alpha)
-    fallback, fallback_score = None, -np.inf
+    clear, other = (-np.inf, None), (-np.inf, None)  # (pole gap, frame) of the best of each kind
     for z in poles:
+        if (a @ z).max() <= cos_alpha:
+            continue  # the north pole must be inside a cap
         e1 = _cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
         e1 /= np.linalg.norm(e1)
         e2 = _cross(z, e1)
         rim = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2  # (36, 3) seam directions
         pts = (np.cos(theta)[None, :, None] * z + np.sin(theta)[None, :, None] * rim[:, None, :])  # (36, 37, 3)
         depth = (pts @ a.T).max(axis=2).min(axis=1) - cos_alpha  # worst point of each meridian
-        i = int(np.argmax(depth))
-        if depth[i] > best:
-            best, frame = depth[i], (z, rim[i])
-        # Angular distance of either pole from the nearest cap circle; the north pole must be in a cap.
+        k = int(np.argmax(depth))
+        # Angular distance of either pole from the nearest cap circle.
         gap = np.abs(np.arccos(np.clip(np.outer([1.0, -1.0], a @ z), -1.0, 1.0)) - alpha).min()
-        if (a @ z).max() > cos_alpha and gap > fallback_score:
-            fallback_score, fallback = gap, (z, rim[i])
-    if best >= POLE_MARGIN or fallback is None:
-        return frame, best >= POLE_MARGIN
-    return fallback, False
+        if depth[k] >= POLE_MARGIN and gap > clear[0]:
+            clear = (gap, (z, rim[k]))
+        elif gap > other[0]:
+            other = (gap, (z, rim[k]))
+    return (clear[1], True) if clear[1] is not None else (other[1], False)
 
 
 def _seam_edges(hb: _HubBuilder, sph: _Surface, crossings: list[int], south_in_face: bool) -> list:

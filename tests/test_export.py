@@ -1,6 +1,5 @@
 """Export: STEP names and units, watertight STL with absolute deflection, 3MF, weight."""
 
-import numpy as np
 import pytest
 import trimesh
 
