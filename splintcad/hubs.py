@@ -294,8 +294,9 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_S
     return comp, total
 
 
-def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray) -> list:
-    """The faces of a one-node cluster built without a boolean (:mod:`splintcad.hub_faces`)."""
+def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray) -> tuple[list, list]:
+    """The faces and cut-circle edges of a one-node cluster built without a boolean
+    (:func:`splintcad.hub_faces.hub_faces`)."""
     g = _geometry(bars)
     ks = np.nonzero((bars.edges == node).any(axis=1))[0]
     if np.ptp(bars.bar_radius[ks]) > 0:
@@ -303,7 +304,7 @@ def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray) -> list:
     sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
     v_cut = np.where(sign > 0, cut[ks], cut[ks] - g["length"][ks])
     return hub_faces(bars.nodes[node], float(bars.node_radius[node]), float(bars.bar_radius[ks[0]]),
-                     g["d"][ks], g["seam"][ks], sign, v_cut)[0]
+                     g["d"][ks], g["seam"][ks], sign, v_cut)
 
 
 def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
@@ -317,7 +318,7 @@ def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
     refused = []
     for node in nodes.tolist():
         try:
-            for f in _direct_hub(bars, node, cut):
+            for f in _direct_hub(bars, node, cut)[0]:
                 builder.Add(comp, f)
         except NotDirect:
             refused.append(node)

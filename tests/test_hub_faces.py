@@ -6,7 +6,7 @@ from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid
 from OCP.BRep import BRep_Builder
 from OCP.TopoDS import TopoDS_Shell
 
-from splintcad import hub_faces, hubs, solid
+from splintcad import hubs, solid
 from splintcad.hub_faces import NotDirect, _pieces, _sphere_frame
 from splintcad.solid import build_solid, prepare_bars
 from splintcad.synthetic import cylinder_lattice
@@ -14,12 +14,8 @@ from splintcad.synthetic import cylinder_lattice
 
 def _closed_hub(bars, node, cut):
     """The directly built hub closed with planar disks on its cut circles (shared edges, no sewing)."""
-    g = hubs._geometry(bars)
-    ks = np.nonzero((bars.edges == node).any(axis=1))[0]
-    sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
-    v_cut = np.where(sign > 0, cut[ks], cut[ks] - g["length"][ks])
-    faces, cuts = hub_faces.hub_faces(bars.nodes[node], float(bars.node_radius[node]),
-                                      float(bars.bar_radius[ks[0]]), g["d"][ks], g["seam"][ks], sign, v_cut)
+    faces, cuts = hubs._direct_hub(bars, node, cut)
+    sign = np.where(bars.edges[np.nonzero((bars.edges == node).any(axis=1))[0], 0] == node, 1.0, -1.0)
     builder, shell = BRep_Builder(), TopoDS_Shell()
     builder.MakeShell(shell)
     for f in faces:
