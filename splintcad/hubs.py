@@ -358,7 +358,7 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
     try:
         t = time.perf_counter()
         mesh_future = None if pool is None else pool.submit(_solid.mesh_union_volume)
-        # Largest clusters first, so a big one does not finish last alone; sewn in plan order.
+        # Largest clusters first, so a big one does not finish last alone (a fixed order: deterministic).
         fused = sorted(np.nonzero(~single)[0].tolist(), key=lambda c: -len(clusters[c]))
         fused_done = run(run_cluster, [(clusters[c], cut) for c in fused])
         nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)

@@ -11,7 +11,7 @@ sphere; the union of all of them is the splint. Routes:
     is clear of everything else; each node's sphere with its bar pieces is a
     *hub*, and the hubs are sewn along the cut circles: no boolean between
     hubs. A hub of one node with equal bars is built face by face from its
-    closed-form intersection curves (:mod:`splintcad.hub_faces`, a few ms, no
+    closed-form intersection curves (:mod:`splintcad.hub_faces`, about 11 ms, no
     boolean at all); nodes too close to be kept apart are fused together as a
     cluster in worker processes. On the lattice our optimiser makes of the
     paper's draft the hubs take 4.7 s against the tree's 47 s (2.7x a
