@@ -194,13 +194,13 @@ def _approximate(uv: np.ndarray, t: np.ndarray):
     return curve
 
 
-def _mapped(pc, su: float, ou: float, sv: float):
-    """The 2D B-spline ``pc`` under (u, v) -> (su u + ou, sv v), same parameter."""
+def _mapped(pc, su: float, ou: float, sv: float, ov: float = 0.0):
+    """The 2D B-spline ``pc`` under (u, v) -> (su u + ou, sv v + ov), same parameter."""
     n = pc.NbPoles()
     poles = TColgp_Array1OfPnt2d(1, n)
     for i in range(1, n + 1):
         p = pc.Pole(i)
-        poles.SetValue(i, gp_Pnt2d(su * p.X() + ou, sv * p.Y()))
+        poles.SetValue(i, gp_Pnt2d(su * p.X() + ou, sv * p.Y() + ov))
     knots, mults = TColStd_Array1OfReal(1, pc.NbKnots()), TColStd_Array1OfInteger(1, pc.NbKnots())
     pc.Knots(knots)
     pc.Multiplicities(mults)
@@ -407,7 +407,8 @@ def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
 
 
 def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.ndarray, seam: np.ndarray,
-              sign: np.ndarray, v_cut: np.ndarray) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
+              sign: np.ndarray, v_cut: np.ndarray,
+              origin: np.ndarray | None = None) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
     """The faces of one node hub, built directly; raises :class:`NotDirect` where that is not possible.
 
     Args:
@@ -418,11 +419,18 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
         sign: (m,) +1 where the bar points away from this node, -1 where towards.
         v_cut: (m,) the cut's position along each bar's axis from ``centre`` (mm,
             so sign * v_cut > 0).
+        origin: (m, 3) where each bar's cylinder surface is located, a point of
+            its axis (default ``centre``). Locating a bar that runs whole to
+            another node at that node makes OCCT's later fuse with the other
+            node's sphere and bars find exact circles and ellipses (see
+            :mod:`splintcad.hubs`).
 
     Returns the faces (m cylinder faces and the sphere's faces, with shared
     edges) and the m cut-circle edges, which are the hub's only free edges.
     """
-    hub = _Hub(np.asarray(centre, float), float(node_radius), float(bar_radius), d, seam, sign, v_cut)
+    centre = np.asarray(centre, float)
+    origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
+    hub = _Hub(centre, float(node_radius), float(bar_radius), d, seam, sign, v_cut, origin)
     bottoms, arcs = hub.envelope_edges()
     faces, cuts = hub.bar_faces(bottoms)
     return faces + hub.sphere_faces(arcs), cuts
@@ -431,7 +439,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
 class _Hub:
     """One hub's geometry (numpy) and its shared vertices and edges (OCCT), built in steps."""
 
-    def __init__(self, c, big_r, r, d, seam, sign, v_cut):
+    def __init__(self, c, big_r, r, d, seam, sign, v_cut, origin):
         if not r < big_r:
             raise NotDirect("the node sphere is not larger than its bars")
         self.c, self.big_r, self.r, self.d, self.seam, self.sign, self.v_cut = c, big_r, r, d, seam, sign, v_cut
@@ -444,7 +452,8 @@ class _Hub:
         self.cb, self.ub = _bumps(self.a, seam, self.y, r)
         (z, x), self.clear = _sphere_frame(self.a, self.h / big_r)
         self.sph = _Surface(c, x, z, big_r, sphere=True)
-        self.surfaces = [_Surface(c, seam[k], d[k], r, sphere=False) for k in range(self.m)]
+        self.surfaces = [_Surface(origin[k], seam[k], d[k], r, sphere=False) for k in range(self.m)]
+        self.v0 = np.einsum("ij,ij->i", origin - c, d)  # a surface's v is the distance along d from c, minus v0
         self.hb = _HubBuilder()
         extra, self.seam_breaks = self._breaks()
         self.pieces = [_pieces(self.h, self.cb[k], self.ub[k], np.array(extra[k])) for k in range(self.m)]
@@ -519,7 +528,8 @@ class _Hub:
                 if j == _H:
                     curve = _Curve(c + h * self.a[k], r * self.seam[k], r * self.y[k])
                     e = hb.edge(curve.geom, u0, u1, va, vb)
-                    hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, self.sign[k] * h), gp_Dir2d(1.0, 0.0)), self.surfaces[k])
+                    hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, self.sign[k] * h - self.v0[k]), gp_Dir2d(1.0, 0.0)),
+                              self.surfaces[k])
                     # The sphere walks it the other way round from this bar's face
                     # (which walks it forward, u0 -> u1, when the bar points away).
                     arcs.append((e, curve, u0, u1, self.sign[k] < 0))
@@ -562,7 +572,8 @@ class _Hub:
         offset = ends[0, 0] - slope * t0
         if abs(abs(slope) - 1.0) > 1e-9 or abs(ends[1, 0] - slope * 0.5 * (t0 + t1) - offset) > 1e-9:
             raise NotDirect("an ellipse arc is not mirrored between its bars")
-        pc_j = _mapped(pc_k, slope, offset - slope * (u0 - t0), self.sign[j] / self.sign[k])
+        sv = self.sign[j] / self.sign[k]
+        pc_j = _mapped(pc_k, slope, offset - slope * (u0 - t0), sv, sv * self.v0[k] - self.v0[j])
         self.hb.pcurve(e, pc_j, self.surfaces[j])
         return e
 
@@ -576,13 +587,13 @@ class _Hub:
             cut_curve = _Curve(self.c + v_top * d, r * seam, r * y)
             vc = hb.vertex(cut_curve(np.zeros(1))[0])
             cut = hb.edge(cut_curve.geom, 0.0, _TWO_PI, vc, vc)
-            hb.pcurve(cut, Geom2d_Line(gp_Pnt2d(0.0, v_top), gp_Dir2d(1.0, 0.0)), surf)
+            hb.pcurve(cut, Geom2d_Line(gp_Pnt2d(0.0, v_top - self.v0[k]), gp_Dir2d(1.0, 0.0)), surf)
             ve = self.vertex_at(k, 0.0)
             lo, hi = (ve, vc) if v_env < v_top else (vc, ve)
             line = Geom_Line(gp_Lin(_pnt(self.c + r * seam), _dir(d)))
             seam_edge = hb.edge(line, min(v_env, v_top), max(v_env, v_top), lo, hi)
-            hb.b.UpdateEdge(seam_edge, Geom2d_Line(gp_Pnt2d(_TWO_PI, 0.0), gp_Dir2d(0.0, 1.0)),
-                            Geom2d_Line(gp_Pnt2d(0.0, 0.0), gp_Dir2d(0.0, 1.0)), surf.geom,
+            hb.b.UpdateEdge(seam_edge, Geom2d_Line(gp_Pnt2d(_TWO_PI, -self.v0[k]), gp_Dir2d(0.0, 1.0)),
+                            Geom2d_Line(gp_Pnt2d(0.0, -self.v0[k]), gp_Dir2d(0.0, 1.0)), surf.geom,
                             TopLoc_Location(), TOLERANCE_MM)
             # Counter-clockwise in (u, v): bottom left to right, up at u = 2 pi, top right to left, down at u = 0.
             if self.sign[k] > 0:

@@ -7,9 +7,9 @@ hubs then meet only on the cut disks, so the solid is the hubs' faces minus
 those disks, sewn along the cut circles: no boolean between hubs at all.
 
 A hub of one node whose bars share one radius is built face by face from
-closed-form curves (:mod:`splintcad.hub_faces`, about 11 ms); any other hub
-(a cluster, mixed radii, or one hub_faces refuses) is fused by OCCT (about
-150 ms). Both run in worker processes.
+closed-form curves (:mod:`splintcad.hub_faces`, about 11 ms); a hub of mixed
+radii, or one hub_faces refuses, is fused by OCCT (about 150 ms). Both run in
+worker processes.
 
 Why the fuse is fast. OCCT recognises a cylinder-sphere intersection as a circle only
 when the cylinder's axis *location* is exactly the sphere's centre (the test in
@@ -26,12 +26,26 @@ cut disk. Where a lattice is too tight for that (a bar with no clear place to
 cut, a node close to another node's bar), the nodes involved are merged into
 one *cluster* (:func:`plan_clusters`): its bars between its own nodes stay
 whole and it is fused as one piece. The contact test is conservative
-(capsules around the bars, sampled, plus a margin), and every cluster is then
-checked: one solid per mesh-union piece, volume within 1 % of the mesh union of
-the same primitives, and exactly one planar face, a full circle, per cut bar.
-Directly built hubs are covered by the final checks of the whole solid.
-A failure raises :class:`~splintcad.errors.StageError`, and build_solid falls
-back to fusing every hub, then to its bisection tree.
+(capsules around the bars, sampled, plus a margin).
+
+A cluster is fused from direct hubs, not from primitives. Each bar between
+two of its nodes is carried whole by the hub of one end (:func:`_owners`),
+from that end's envelope to its trim inside the other end's sphere, so every
+node's hub is still a one-node hub and is built face by face; OCCT then only
+has to fuse the hubs with each other, not every sphere and bar pair of every
+node. The whole bar's cylinder is *located at its far node*, so its curves
+with that node's sphere and bars are again exact circles and ellipses. On the
+paper's draft (15 clusters, 131 nodes) this fuses the clusters in 11.5 s
+instead of 28-30 s (one core). A hub that hub_faces refuses joins the fuse as
+its primitives, and a bar neither end can carry as a cylinder of its own.
+
+Every cluster is checked: one solid per mesh-union piece, volume within 1 % of
+the mesh union of the same primitives, and exactly one planar face, a full
+circle, per cut bar. A cluster that fails is fused again from its primitives
+(batched, then one at a time). Directly built one-node hubs are covered by the
+final checks of the whole solid. A failure raises
+:class:`~splintcad.errors.StageError`, and build_solid falls back to fusing
+every hub, then to its bisection tree.
 
 The two pieces of a cut bar share one frame (axis, seam direction), so their
 cut circles are the same curve with the same parameters, which the sewing
@@ -43,13 +57,14 @@ from __future__ import annotations
 import numpy as np
 from OCP.BRep import BRep_Builder
 from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
-from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeSolid, BRepBuilderAPI_Sewing
+from OCP.BRepBuilderAPI import (BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid, BRepBuilderAPI_MakeWire,
+                                BRepBuilderAPI_Sewing)
 from OCP.BRepPrim import BRepPrim_Cylinder
 from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
 from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Plane
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL
-from OCP.TopoDS import TopoDS_Compound, TopoDS_Shape
+from OCP.TopoDS import TopoDS_Compound, TopoDS_Shape, TopoDS_Shell
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -76,17 +91,17 @@ def _frames(bars: _solid.BarSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return d, seam / np.linalg.norm(seam, axis=1)[:, None], length
 
 
-def plan_cuts(bars: _solid.BarSet, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
-    """(k,) where to cut every bar, mm from its first node; NaN where no place is clear.
+def envelope_reach(bars: _solid.BarSet, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
+    """(k, 2) how far (mm, from the node centre) the node's sphere and its other bars reach along each
+    bar from its first and its second node, plus ``clearance_mm``: the bar's cross-section disk
+    is clear of them beyond that.
 
-    The cut disk (the bar's cross-section, radius r_k) must be clear of the node
-    spheres (distance > R + clearance from each node) and of every other bar at
-    either node. A bar of radius r_l at angle theta to bar k, from the same
-    node, meets the plane of k's disk at t tan(theta) from its centre; the two
-    are clear when t > (r_l + r_k cos(theta)) / sin(theta) (theta < 90 deg), or
-    t > r_l (theta >= 90 deg), and beyond that point the two cylinders do not
-    meet at all. The midpoint is used when it is clear, else the middle of the
-    clear stretch.
+    The disk (radius r_k) must be clear of the node sphere (distance > R) and
+    of every other bar at the node. A bar of radius r_l at angle theta to bar
+    k, from the same node, meets the plane of k's disk at t tan(theta) from its
+    centre; the two are clear when t > (r_l + r_k cos(theta)) / sin(theta)
+    (theta < 90 deg), or t > r_l (theta >= 90 deg), and beyond that point the
+    two cylinders do not meet at all.
     """
     e, n = bars.edges, len(bars.nodes)
     d, _, length = _frames(bars)
@@ -112,8 +127,18 @@ def plan_cuts(bars: _solid.BarSet, clearance_mm: float = CLEARANCE_MM) -> np.nda
     # Clear distance from each bar-end's node: the sphere and every other bar there.
     clear = bars.node_radius[node] + clearance_mm
     np.maximum.at(clear, xs, need + clearance_mm)
-    lo = clear[: len(e)]
-    hi = length - clear[len(e):]
+    return np.stack([clear[: len(e)], clear[len(e):]], axis=1)
+
+
+def plan_cuts(bars: _solid.BarSet, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
+    """(k,) where to cut every bar, mm from its first node; NaN where no place is clear.
+
+    The cut disk must lie beyond both nodes' :func:`envelope_reach`. The
+    midpoint is used when it is clear, else the middle of the clear stretch.
+    """
+    reach = envelope_reach(bars, clearance_mm)
+    length = _frames(bars)[2]
+    lo, hi = reach[:, 0], length - reach[:, 1]
     mid = 0.5 * length
     cut = np.where((lo <= mid) & (mid <= hi), mid, 0.5 * (lo + hi))
     return np.where(lo < hi, cut, np.nan)
@@ -168,11 +193,11 @@ _CACHE: dict = {}
 
 
 def _geometry(bars: _solid.BarSet) -> dict:
-    """Per-bar frames and trims and per-node sphere frames, computed once per process."""
+    """Per-bar frames, trims and envelope reach, and per-node sphere frames, computed once per process."""
     if _CACHE.get("bars") is not bars:
         d, seam, length = _frames(bars)
         t0, t1 = _solid.bar_trims(bars)
-        _CACHE.update(bars=bars, d=d, seam=seam, length=length, t0=t0, t1=t1,
+        _CACHE.update(bars=bars, d=d, seam=seam, length=length, t0=t0, t1=t1, reach=envelope_reach(bars),
                       sphere=_solid._sphere_frames(bars))
     return _CACHE
 
@@ -187,32 +212,121 @@ def _cylinder(centre: np.ndarray, direction: np.ndarray, seam: np.ndarray, radiu
     return BRepBuilderAPI_MakeSolid(prim.Shell()).Solid()
 
 
+def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool):
+    """Bar k as an OCCT solid cylinder, whole or its piece at ``node`` (up to its cut), and as a segment
+    (start, end) for the mesh check."""
+    g = _geometry(bars)
+    i, j = bars.edges[k]
+    d, seam, length, t0, t1 = g["d"][k], g["seam"][k], g["length"][k], g["t0"][k], g["t1"][k]
+    p, q = bars.nodes[i], bars.nodes[j]
+    if whole or node == i:  # located at its first node either way
+        v1 = length - t1 if whole else cut[k]
+        return _cylinder(p, d, seam, bars.bar_radius[k], t0, v1), (p + t0 * d, p + v1 * d)
+    # The piece at j: same axis direction and seam as the piece at i.
+    return _cylinder(q, d, seam, bars.bar_radius[k], cut[k] - length, -t1), (q + (cut[k] - length) * d, q - t1 * d)
+
+
+def _sphere(bars: _solid.BarSet, node: int) -> TopoDS_Shape:
+    f = _geometry(bars)["sphere"][node]
+    return BRepPrimAPI_MakeSphere(gp_Ax2(gp_Pnt(*bars.nodes[node].tolist()), gp_Dir(*f[0].tolist()),
+                                         gp_Dir(*f[1].tolist())), float(bars.node_radius[node])).Shape()
+
+
 def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray):
     """OCCT primitives of a cluster, the same primitives as segments for the mesh check, and the cut-bar count."""
-    g = _geometry(bars)
     e = bars.edges
     inside = np.zeros(len(bars.nodes), bool)
     inside[nodes] = True
     at = np.nonzero(inside[e[:, 0]] | inside[e[:, 1]])[0]
-    shapes, seg_a, seg_b, seg_r = [], [], [], []
+    shapes, seg_a, seg_b = [], [], []
     for k in at.tolist():
         i, j = e[k]
-        d, seam, length, t0, t1 = g["d"][k], g["seam"][k], g["length"][k], g["t0"][k], g["t1"][k]
-        p, q = bars.nodes[i], bars.nodes[j]
-        if inside[i]:  # whole bar (both ends inside) or the piece at i
-            v1 = length - t1 if inside[j] else cut[k]
-            shapes.append(_cylinder(p, d, seam, bars.bar_radius[k], t0, v1))
-            seg_a.append(p + t0 * d), seg_b.append(p + v1 * d)
-        else:  # the piece at j, same axis direction and seam as the piece at i
-            shapes.append(_cylinder(q, d, seam, bars.bar_radius[k], cut[k] - length, -t1))
-            seg_a.append(q + (cut[k] - length) * d), seg_b.append(q - t1 * d)
-        seg_r.append(bars.bar_radius[k])
-    for v in nodes.tolist():
-        f = g["sphere"][v]
-        shapes.append(BRepPrimAPI_MakeSphere(gp_Ax2(gp_Pnt(*bars.nodes[v].tolist()), gp_Dir(*f[0].tolist()),
-                                                    gp_Dir(*f[1].tolist())), float(bars.node_radius[v])).Shape())
+        shape, (a, b) = _piece(bars, k, i if inside[i] else j, cut, whole=bool(inside[i] and inside[j]))
+        shapes.append(shape)
+        seg_a.append(a), seg_b.append(b)
+    shapes += [_sphere(bars, v) for v in nodes.tolist()]
     cut = int((inside[e[at, 0]] != inside[e[at, 1]]).sum())
-    return shapes, (np.array(seg_a), np.array(seg_b), np.array(seg_r)), cut
+    return shapes, (np.array(seg_a), np.array(seg_b), bars.bar_radius[at]), cut
+
+
+CUT, LOOSE = -1, -2
+"""Owner codes of :func:`_owners`: a bar cut into a piece at each end; a bar fused as a cylinder of its own."""
+
+
+def _owners(bars: _solid.BarSet, nodes: np.ndarray) -> np.ndarray:
+    """(k,) which hub carries each bar when a cluster is fused from direct hubs: ``CUT`` (a piece in
+    each end's hub), the node whose hub carries it whole, or ``LOOSE``.
+
+    A bar with both ends in the cluster is carried whole, to its far end's
+    trim inside the far sphere, by the end whose envelope it outreaches
+    (the one that reaches less far along it when both can); a bar that
+    neither end's envelope lets go before the far node is ``LOOSE``.
+    """
+    g, e = _geometry(bars), bars.edges
+    inside = np.zeros(len(bars.nodes), bool)
+    inside[nodes] = True
+    inner = inside[e[:, 0]] & inside[e[:, 1]]
+    reach, length = g["reach"], g["length"]
+    by_first = reach[:, 0] < length - g["t1"]
+    by_second = reach[:, 1] < length - g["t0"]
+    first = by_first & (~by_second | (reach[:, 0] <= reach[:, 1]))
+    owner = np.full(len(e), CUT)
+    owner[inner] = LOOSE
+    owner[inner & by_second] = e[inner & by_second, 1]
+    owner[inner & first] = e[inner & first, 0]
+    return owner
+
+
+def _hub_bars(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray):
+    """The bars of ``node``'s hub (its cut bars and the whole bars it carries): indices, sign (+1 where
+    the bar points away from the node), where each ends along its axis from the node (mm), and where
+    its cylinder surface is located (the far node for a whole bar)."""
+    g, e = _geometry(bars), bars.edges
+    ks = np.nonzero((e == node).any(axis=1))[0]
+    ks = ks[(owner[ks] == CUT) | (owner[ks] == node)]
+    sign = np.where(e[ks, 0] == node, 1.0, -1.0)
+    length = g["length"][ks]
+    whole = owner[ks] == node
+    v_cut = np.where(whole, sign * (length - np.where(sign > 0, g["t1"][ks], g["t0"][ks])),
+                     np.where(sign > 0, cut[ks], cut[ks] - length))
+    far = np.where(sign > 0, e[ks, 1], e[ks, 0])
+    origin = np.where(whole[:, None], bars.nodes[far], bars.nodes[node])
+    return ks, sign, v_cut, origin
+
+
+def _hub_primitives(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray) -> list:
+    """The hub of ``node`` as OCCT primitives (its sphere and bar cylinders), for a fuse."""
+    ks = _hub_bars(bars, node, cut, owner)[0]
+    return [_sphere(bars, node)] + [_piece(bars, k, node, cut, whole=owner[k] == node)[0] for k in ks.tolist()]
+
+
+def _cluster_solids(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray) -> tuple[list, int]:
+    """Solids whose union is the cluster, for one fuse: every node's hub built directly and closed
+    with its cut disks (or as primitives where that is refused), and the loose bars' cylinders.
+    Returns them and the number of directly built hubs."""
+    owner = _owners(bars, nodes)
+    shapes, direct = [], 0
+    for v in nodes.tolist():
+        try:
+            shapes.append(_hub_solid(*_direct_hub(bars, v, cut, owner)))
+            direct += 1
+        except NotDirect:
+            shapes += _hub_primitives(bars, v, cut, owner)
+    shapes += [_piece(bars, k, -1, cut, whole=True)[0] for k in np.nonzero(owner == LOOSE)[0].tolist()]
+    return shapes, direct
+
+
+def _hub_solid(faces: list, cuts: list, sign: np.ndarray) -> TopoDS_Shape:
+    """A directly built hub closed with planar disks on its cut circles (shared edges, no sewing)."""
+    builder, shell = BRep_Builder(), TopoDS_Shell()
+    builder.MakeShell(shell)
+    for f in faces:
+        builder.Add(shell, f)
+    for e, s in zip(cuts, sign):
+        disk = BRepBuilderAPI_MakeFace(BRepBuilderAPI_MakeWire(e).Wire(), True).Face()
+        builder.Add(shell, disk if s > 0 else disk.Reversed())  # outward: along the bar, away from the node
+    shell.Closed(True)
+    return BRepBuilderAPI_MakeSolid(shell).Solid()
 
 
 def _is_disk(face) -> bool:
@@ -223,37 +337,54 @@ def _is_disk(face) -> bool:
     return len(edges) == 1 and BRepAdaptor_Curve(edges[0]).GetType() == GeomAbs_Circle
 
 
-def run_cluster(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, float, float]:
-    """Worker: fuse one cluster (its nodes, every bar's cut) and check it; return (BRep text, volume mm^3,
-    mesh-union volume mm^3)."""
+def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float, float, int]:
+    """Worker: fuse one cluster (its nodes, every bar's cut, whether to fuse it from direct hubs) and
+    check it; return (BRep text, volume mm^3, mesh-union volume mm^3, directly built hubs in it)."""
     bars = _solid._BARS
     assert bars is not None
-    nodes, cuts = job
+    nodes, cuts, direct = job
     shapes, (a, b, r), cut = _cluster_parts(bars, nodes, cuts)
     mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes])
     mv, pieces = mesh.volume(), len(mesh.decompose())
-    # One batched fuse; a multi-node cluster whose batched fuse comes out broken
-    # (the faithful wrist lattice: 45 primitives, 37 solids) is fused one
-    # primitive at a time instead, which held there. A single hub has no second way.
-    def fused_right(shape: TopoDS_Shape) -> tuple[bool, float, int]:
-        vol, solids = _solid.volume_and_centre(shape)[0], len(_solid.solids_of(shape))
-        return solids == pieces and abs(vol - mv) <= _solid.VOLUME_TOLERANCE * mv, vol, solids
 
-    shape = _solid._fuse(shapes)
-    ok, vol, solids = fused_right(shape)
-    if not ok and len(nodes) > 1:
+    def problem(shape: TopoDS_Shape) -> str | None:
+        vol, solids = _solid.volume_and_centre(shape)[0], len(_solid.solids_of(shape))
+        if solids != pieces or abs(vol - mv) > _solid.VOLUME_TOLERANCE * mv:
+            return f"{solids} solids ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3"
+        planar = [f for f in _solid.subshapes(shape, TopAbs_FACE) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
+        if len(planar) != cut or not all(_is_disk(f) for f in planar):
+            return (f"{len(planar)} planar faces for {cut} cut bars "
+                    "(a cut disk is not whole: the cluster plan missed a contact)")
+        return None
+
+    def from_hubs() -> tuple[TopoDS_Shape, int]:
+        solids, n = _cluster_solids(bars, nodes, cuts)
+        if not n:
+            raise NotDirect("no hub of the cluster can be built directly")
+        return _solid._fuse(solids), n
+
+    def one_by_one() -> tuple[TopoDS_Shape, int]:
         shape = shapes[0]
         for nxt in shapes[1:]:
             shape = _solid._fuse([shape, nxt])
-        ok, vol, solids = fused_right(shape)
-    if not ok:
-        raise StageError(f"hub of nodes {nodes.tolist()}: {solids} solids ({pieces} expected), "
-                         f"volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3")
-    planar = [f for f in _solid.subshapes(shape, TopAbs_FACE) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
-    if len(planar) != cut or not all(_is_disk(f) for f in planar):
-        raise StageError(f"hub of nodes {nodes.tolist()}: {len(planar)} planar faces for {cut} cut bars "
-                         "(a cut disk is not whole: the cluster plan missed a contact)")
-    return _solid._to_brep(shape), vol, mv
+        return shape, 0
+
+    # The direct hubs fused (about 3x faster than the primitives); else one batched fuse of the
+    # primitives; else, for a multi-node cluster (the faithful wrist lattice once gave 37 solids for
+    # 45 primitives batched), one primitive at a time. A single hub has no third way.
+    ways = ([from_hubs] if direct else []) + [lambda: (_solid._fuse(shapes), 0)] + ([one_by_one] if len(nodes) > 1 else [])
+    problems = []
+    for way in ways:
+        try:
+            shape, n = way()
+        except (NotDirect, StageError) as exc:
+            problems.append(str(exc))
+            continue
+        why = problem(shape)
+        if why is None:
+            return _solid._to_brep(shape), _solid.volume_and_centre(shape)[0], mv, n
+        problems.append(why)
+    raise StageError(f"hub of nodes {nodes.tolist()}: " + "; ".join(problems))
 
 
 # --------------------------------------------------------------------------
@@ -294,17 +425,20 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_S
     return comp, total
 
 
-def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray) -> tuple[list, list]:
-    """The faces and cut-circle edges of a one-node cluster built without a boolean
-    (:func:`splintcad.hub_faces.hub_faces`)."""
+def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray,
+                owner: np.ndarray | None = None) -> tuple[list, list, np.ndarray]:
+    """The faces, cut-circle edges and bar signs of ``node``'s hub built without a boolean
+    (:func:`splintcad.hub_faces.hub_faces`); ``owner`` as :func:`_owners` gives it (default: every bar cut)."""
     g = _geometry(bars)
-    ks = np.nonzero((bars.edges == node).any(axis=1))[0]
+    owner = np.full(len(bars.edges), CUT) if owner is None else owner
+    ks, sign, v_cut, origin = _hub_bars(bars, node, cut, owner)
+    if not len(ks):
+        raise NotDirect("the node's hub has no bars")
     if np.ptp(bars.bar_radius[ks]) > 0:
         raise NotDirect("the node's bars differ in radius")
-    sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
-    v_cut = np.where(sign > 0, cut[ks], cut[ks] - g["length"][ks])
-    return hub_faces(bars.nodes[node], float(bars.node_radius[node]), float(bars.bar_radius[ks[0]]),
-                     g["d"][ks], g["seam"][ks], sign, v_cut)
+    faces, cuts = hub_faces(bars.nodes[node], float(bars.node_radius[node]), float(bars.bar_radius[ks[0]]),
+                            g["d"][ks], g["seam"][ks], sign, v_cut, origin)
+    return faces, cuts, sign
 
 
 def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
@@ -360,13 +494,14 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
         mesh_future = None if pool is None else pool.submit(_solid.mesh_union_volume)
         # Largest clusters first, so a big one does not finish last alone (a fixed order: deterministic).
         fused = sorted(np.nonzero(~single)[0].tolist(), key=lambda c: -len(clusters[c]))
-        fused_done = run(run_cluster, [(clusters[c], cut) for c in fused])
+        fused_done = run(run_cluster, [(clusters[c], cut, direct) for c in fused])
         nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)
         batches = [nodes[i:i + DIRECT_BATCH] for i in range(0, len(nodes), DIRECT_BATCH)]
         direct_done = list(run(run_direct, [(b, cut) for b in batches]))
         refused = [n for _, r in direct_done for n in r]
         timing["direct_hubs"] = len(nodes) - len(refused)
-        parts = list(fused_done) + list(run(run_cluster, [(np.array([n]), cut) for n in refused]))
+        parts = list(fused_done) + list(run(run_cluster, [(np.array([n]), cut, False) for n in refused]))
+        timing["cluster_direct_hubs"] = sum(p[3] for p in parts)
         mesh = _solid.mesh_union_volume() if mesh_future is None else mesh_future.result()
         timing["hubs_s"] = round(time.perf_counter() - t, 2)
     finally:

@@ -2,9 +2,6 @@
 
 import numpy as np
 import pytest
-from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid, BRepBuilderAPI_MakeWire
-from OCP.BRep import BRep_Builder
-from OCP.TopoDS import TopoDS_Shell
 
 from splintcad import hubs, solid
 from splintcad.hub_faces import NotDirect, _pieces, _sphere_frame
@@ -14,17 +11,7 @@ from splintcad.synthetic import cylinder_lattice
 
 def _closed_hub(bars, node, cut):
     """The directly built hub closed with planar disks on its cut circles (shared edges, no sewing)."""
-    faces, cuts = hubs._direct_hub(bars, node, cut)
-    sign = np.where(bars.edges[np.nonzero((bars.edges == node).any(axis=1))[0], 0] == node, 1.0, -1.0)
-    builder, shell = BRep_Builder(), TopoDS_Shell()
-    builder.MakeShell(shell)
-    for f in faces:
-        builder.Add(shell, f)
-    for e, s in zip(cuts, sign):
-        disk = BRepBuilderAPI_MakeFace(BRepBuilderAPI_MakeWire(e).Wire(), True).Face()
-        builder.Add(shell, disk if s > 0 else disk.Reversed())  # outward: along the bar, away from the node
-    shell.Closed(True)
-    return BRepBuilderAPI_MakeSolid(shell).Solid()
+    return hubs._hub_solid(*hubs._direct_hub(bars, node, cut))
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +31,7 @@ def test_every_hub_matches_the_fused_hub(patch):
     for node in range(len(bars.nodes)):
         body = _closed_hub(bars, node, cut)
         vol = solid.volume_and_centre(body)[0]
-        fused_vol = hubs.run_cluster((np.array([node]), cut))[1]
+        fused_vol = hubs.run_cluster((np.array([node]), cut, False))[1]
         assert solid.is_valid(body), node
         assert vol == pytest.approx(fused_vol, rel=1e-6), node
         ks = np.nonzero((bars.edges == node).any(axis=1))[0]
