@@ -272,12 +272,17 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
 
     Fitted through 17 samples, then checked halfway between them; the samples
     double until the pcurve is within ``FIT_ERROR_MM`` (measured on the
-    surface) of the curve there.
+    surface) of the curve there. After the first miss they are spaced by
+    (u, v) arc length as much as by t: a sphere arc passing near a pole
+    sweeps u fast there, and uniform samples left such arcs 3e-7 mm off even at 257.
     """
     scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])  # mm per unit of u, v (at most)
-    n = 17
+    n, spacing, dense_t = 17, None, None
     while True:
-        t_all = np.linspace(t0, t1, 2 * n - 1)  # the samples and the points halfway, in one unwrapped run
+        if spacing is None:
+            t_all = np.linspace(t0, t1, 2 * n - 1)  # the samples and the points halfway, in one unwrapped run
+        else:
+            t_all = np.interp(np.linspace(0.0, 1.0, 2 * n - 1), spacing, dense_t)
         uv_all = surf.uv(curve(t_all), u_lo)
         t, uv = t_all[::2], uv_all[::2]
         pc = _approximate(uv, t)
@@ -287,6 +292,11 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
             return pc, uv
         if n >= 257:
             raise NotDirect(f"a pcurve stays {err:.1e} mm off its curve")
+        if spacing is None:
+            dense_t = np.linspace(t0, t1, 1025)
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(surf.uv(curve(dense_t), u_lo), axis=0),
+                                                                axis=1))])
+            spacing = 0.5 * (arc / arc[-1] + np.linspace(0.0, 1.0, len(dense_t)))
         n = 2 * n - 1
 
 
@@ -307,25 +317,22 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np
     poles = np.vstack([a, a[i] + a[j], a.sum(axis=0)[None, :]])
     norm = np.linalg.norm(poles, axis=1)
     poles = poles[norm > 1e-6] / norm[norm > 1e-6, None]
-    alpha = np.arccos(cos_alpha)
-    clear, other = (-np.inf, None), (-np.inf, None)  # (pole gap, frame) of the best of each kind
-    for z in poles:
-        if (a @ z).max() <= cos_alpha:
-            continue  # the north pole must be inside a cap
-        e1 = _cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
-        e1 /= np.linalg.norm(e1)
-        e2 = _cross(z, e1)
-        rim = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2  # (36, 3) seam directions
-        pts = (np.cos(theta)[None, :, None] * z + np.sin(theta)[None, :, None] * rim[:, None, :])  # (36, 37, 3)
-        depth = (pts @ a.T).max(axis=2).min(axis=1) - cos_alpha  # worst point of each meridian
-        k = int(np.argmax(depth))
-        # Angular distance of either pole from the nearest cap circle.
-        gap = np.abs(np.arccos(np.clip(np.outer([1.0, -1.0], a @ z), -1.0, 1.0)) - alpha).min()
-        if depth[k] >= POLE_MARGIN and gap > clear[0]:
-            clear = (gap, (z, rim[k]))
-        elif gap > other[0]:
-            other = (gap, (z, rim[k]))
-    return (clear[1], True) if clear[1] is not None else (other[1], False)
+    poles = poles[(poles @ a.T).max(axis=1) > cos_alpha]  # the north pole must be inside a cap (a bar's own is)
+    ref = np.where(np.abs(poles[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(poles, ref)
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    e2 = np.cross(poles, e1)
+    rim = np.cos(phi)[None, :, None] * e1[:, None, :] + np.sin(phi)[None, :, None] * e2[:, None, :]  # (p, 36, 3)
+    pts = (np.cos(theta)[None, None, :, None] * poles[:, None, None, :]
+           + np.sin(theta)[None, None, :, None] * rim[:, :, None, :])  # (p, 36, 37, 3) seam half-circles
+    depth = (pts @ a.T).max(axis=3).min(axis=2) - cos_alpha  # (p, 36) worst point of each seam
+    k = np.argmax(depth, axis=1)
+    # Angular distance of either pole from the nearest cap circle.
+    za = poles @ a.T
+    gap = np.abs(np.arccos(np.clip(np.stack([za, -za]), -1.0, 1.0)) - np.arccos(cos_alpha)).min(axis=(0, 2))
+    clear = depth[np.arange(len(poles)), k] >= POLE_MARGIN
+    best = int(np.argmax(np.where(clear, gap, -np.inf) if clear.any() else gap))
+    return (poles[best], rim[best, k[best]]), bool(clear.any())
 
 
 def _seam_edges(hb: _HubBuilder, sph: _Surface, crossings: list[int], south_in_face: bool) -> list:

@@ -77,3 +77,23 @@ def test_direct_hubs_are_deterministic():
     two = build_solid(lattice, method="hubs", workers=1)
     assert "built directly" in one.method and one.route["direct_hubs"] == len(one.bars.nodes)
     assert solid._to_brep(one.part.wrapped) == solid._to_brep(two.part.wrapped)
+
+
+def test_a_tight_cluster_is_fused_from_direct_hubs():
+    """A lattice too tight to cut (6 mm struts, r = 2 mm) is one cluster. Fused from directly built hubs
+    (each bar carried whole by one end), it is the same valid solid as the fuse of its primitives."""
+    bars = prepare_bars(cylinder_lattice(4, 3, 6.0, 20.0))
+    cut = hubs.plan_cuts(bars)
+    label = hubs.plan_clusters(bars, cut)
+    assert np.isnan(cut).all() and (label == 0).all()
+    owner = hubs._owners(bars, np.arange(len(bars.nodes)))
+    assert (owner >= 0).all()  # every bar carried by one of its ends
+    solid._init_worker(bars)
+    nodes = np.arange(len(bars.nodes))
+    text, vol, mesh_vol, direct = hubs.run_cluster((nodes, cut, True))
+    _, fused_vol, _, none = hubs.run_cluster((nodes, cut, False))
+    assert none == 0 and direct == len(nodes)
+    shape = solid._from_brep(text)
+    assert solid.is_valid(shape) and len(solid.solids_of(shape)) == 1
+    assert vol == pytest.approx(fused_vol, rel=1e-6)
+    assert vol == pytest.approx(mesh_vol, rel=1e-3)
