@@ -344,18 +344,19 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
     assert bars is not None
     nodes, cuts, direct = job
     shapes, (a, b, r), cut = _cluster_parts(bars, nodes, cuts)
-    mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes])
+    mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes], _solid.CHECK_SEGMENTS)
     mv, pieces = mesh.volume(), len(mesh.decompose())
 
-    def problem(shape: TopoDS_Shape) -> str | None:
-        vol, solids = _solid.volume_and_centre(shape)[0], len(_solid.solids_of(shape))
+    def problem(shape: TopoDS_Shape) -> tuple[str | None, float]:
+        """What is wrong with a fused cluster (None: nothing), and its volume (mm^3, to 1e-3: the check needs 1 %)."""
+        vol, solids = _solid.volume_and_centre(shape, rel_error=1e-3)[0], len(_solid.solids_of(shape))
         if solids != pieces or abs(vol - mv) > _solid.VOLUME_TOLERANCE * mv:
-            return f"{solids} solids ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3"
+            return f"{solids} solids ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3", vol
         planar = [f for f in _solid.subshapes(shape, TopAbs_FACE) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
         if len(planar) != cut or not all(_is_disk(f) for f in planar):
             return (f"{len(planar)} planar faces for {cut} cut bars "
-                    "(a cut disk is not whole: the cluster plan missed a contact)")
-        return None
+                    "(a cut disk is not whole: the cluster plan missed a contact)"), vol
+        return None, vol
 
     def from_hubs() -> tuple[TopoDS_Shape, int]:
         solids, n = _cluster_solids(bars, nodes, cuts)
@@ -380,9 +381,9 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
         except (NotDirect, StageError) as exc:
             problems.append(str(exc))
             continue
-        why = problem(shape)
+        why, vol = problem(shape)
         if why is None:
-            return _solid._to_brep(shape), _solid.volume_and_centre(shape)[0], mv, n
+            return _solid._to_brep(shape), vol, mv, n
         problems.append(why)
     raise StageError(f"hub of nodes {nodes.tolist()}: " + "; ".join(problems))
 

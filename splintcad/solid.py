@@ -105,6 +105,11 @@ MESH_SEGMENTS = 24
 """Circle segments of the mesh union's cylinders and spheres (radii are
 volume-corrected, so 24 agree with 32 to 0.01 % on the wrist lattice; 64 costs 3-4 x the time of 32)."""
 
+CHECK_SEGMENTS = 16
+"""Circle segments of the mesh unions that check the B-rep. The check needs 1 %
+(``VOLUME_TOLERANCE``); on the faithful-optimised wrist lattice 16 segments give
+the volume of 24 to 0.005 % in 1.06 s instead of 1.6 s."""
+
 
 # --------------------------------------------------------------------------
 # the bars: a cleaned, per-primitive description of the lattice
@@ -561,7 +566,7 @@ def _init_worker(bars: BarSet) -> None:
 
 
 def _check_against_mesh(shape: TopoDS_Shape, bars: BarSet, idx_edges: np.ndarray, idx_nodes: np.ndarray,
-                        tol: float, segments: int = MESH_SEGMENTS) -> tuple[float, float, int]:
+                        tol: float, segments: int = CHECK_SEGMENTS) -> tuple[float, float, int]:
     """Solid count and volume of a fuse result against the mesh union of the same primitives.
 
     Returns (B-rep volume, mesh volume, solids); raises :class:`StageError` on a mismatch.
@@ -697,7 +702,7 @@ def worker_pool(bars: BarSet, workers: int) -> ProcessPoolExecutor | None:
 def mesh_union_volume() -> tuple[float, int]:
     """(volume mm^3, connected components) of the mesh union of all the worker's bars."""
     assert _BARS is not None
-    mesh = _mesh_union_manifold(_BARS)
+    mesh = _mesh_union_manifold(_BARS, segments=CHECK_SEGMENTS)
     return mesh.volume(), len(mesh.decompose())
 
 
