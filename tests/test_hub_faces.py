@@ -97,3 +97,22 @@ def test_a_tight_cluster_is_fused_from_direct_hubs():
     assert solid.is_valid(shape) and len(solid.solids_of(shape)) == 1
     assert vol == pytest.approx(fused_vol, rel=1e-6)
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
+
+
+def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(monkeypatch):
+    """The hub fuse of a cluster is checked like any fuse: a wrong one (a hub missing) is caught
+    by the volume check and the cluster is fused again from its primitives."""
+    bars = prepare_bars(cylinder_lattice(4, 3, 6.0, 20.0))
+    cut = hubs.plan_cuts(bars)
+    solid._init_worker(bars)
+    nodes = np.arange(len(bars.nodes))
+    real = hubs._cluster_solids
+
+    def one_hub_left_out(*args):
+        solids, direct = real(*args)
+        return solids[1:], direct
+
+    monkeypatch.setattr(hubs, "_cluster_solids", one_hub_left_out)
+    text, vol, mesh_vol, direct = hubs.run_cluster((nodes, cut, True))
+    assert direct == 0  # the primitives' fuse was kept
+    assert vol == pytest.approx(mesh_vol, rel=1e-3)
