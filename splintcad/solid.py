@@ -12,12 +12,13 @@ sphere; the union of all of them is the splint. Routes:
     *hub*, and the hubs are sewn along the cut circles: no boolean between
     hubs. A hub of one node with equal bars is built face by face from its
     closed-form intersection curves (:mod:`splintcad.hub_faces`, about 11 ms, no
-    boolean at all); nodes too close to be kept apart are fused together as a
-    cluster in worker processes. On the lattice our optimiser makes of the
-    paper's draft the hubs take 4.7 s against the tree's 47 s (2.7x a
-    manifold3d union of the same bars), on the draft itself 21 s against 47 s,
-    and on our faithful-optimised wrist lattice they held where all three tree
-    attempts broke (7 to 14 solids). Should the
+    boolean at all); nodes too close to be kept apart form a cluster, whose
+    hubs are built the same way (each bar inside it carried whole by one end)
+    and then fused with each other in worker processes. On the lattice our
+    optimiser makes of the paper's draft the hubs take 4.6 s against the
+    tree's 47 s (2.2-3.0x a manifold3d union of the same bars), on the draft
+    itself 9.3 s against 47 s, and on our faithful-optimised wrist lattice
+    6.6 s, where all three tree attempts broke (7 to 14 solids). Should the
     directly built hubs fail the final checks, every hub is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
     leaves (``leaf_size`` primitives), each leaf fused in a worker process,
