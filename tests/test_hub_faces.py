@@ -81,7 +81,8 @@ def test_direct_hubs_are_deterministic():
 
 def test_a_tight_cluster_is_fused_from_direct_hubs():
     """A lattice too tight to cut (6 mm struts, r = 2 mm) is one cluster. Fused from directly built hubs
-    (each bar carried whole by one end), it is the same valid solid as the fuse of its primitives."""
+    (each bar carried whole by one end), it is the same valid solid as the fuse of its primitives,
+    and the same BRep text every time."""
     bars = prepare_bars(cylinder_lattice(4, 3, 6.0, 20.0))
     cut = hubs.plan_cuts(bars)
     label = hubs.plan_clusters(bars, cut)
@@ -97,6 +98,7 @@ def test_a_tight_cluster_is_fused_from_direct_hubs():
     assert solid.is_valid(shape) and len(solid.solids_of(shape)) == 1
     assert vol == pytest.approx(fused_vol, rel=1e-6)
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
+    assert hubs.run_cluster((nodes, cut, True))[0] == text  # deterministic
 
 
 def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(monkeypatch):
