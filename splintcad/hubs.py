@@ -364,6 +364,9 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
             raise NotDirect("no hub of the cluster can be built directly")
         return _solid._fuse(solids), n
 
+    def batched() -> tuple[TopoDS_Shape, int]:
+        return _solid._fuse(shapes), 0
+
     def one_by_one() -> tuple[TopoDS_Shape, int]:
         shape = shapes[0]
         for nxt in shapes[1:]:
@@ -373,7 +376,7 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
     # The direct hubs fused (about 3x faster than the primitives); else one batched fuse of the
     # primitives; else, for a multi-node cluster (the faithful wrist lattice once gave 37 solids for
     # 45 primitives batched), one primitive at a time. A single hub has no third way.
-    ways = ([from_hubs] if direct else []) + [lambda: (_solid._fuse(shapes), 0)] + ([one_by_one] if len(nodes) > 1 else [])
+    ways = ([from_hubs] if direct else []) + [batched] + ([one_by_one] if len(nodes) > 1 else [])
     problems = []
     for way in ways:
         try:
