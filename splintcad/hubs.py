@@ -39,7 +39,7 @@ paper's draft (15 clusters, 131 nodes) this fuses the clusters in 11.5 s
 instead of 28-30 s (one core). A hub that hub_faces refuses joins the fuse as
 its primitives, and a bar neither end can carry as a cylinder of its own.
 
-Every cluster is checked: one solid per mesh-union piece, volume within 1 % of
+Every cluster is checked: one solid per mesh-union piece, volume within 0.2 % of
 the mesh union of the same primitives, and exactly one planar face, a full
 circle, per cut bar. A cluster that fails is fused again from its primitives
 (batched, then one at a time). Directly built one-node hubs are covered by the
@@ -348,7 +348,7 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
     mv, pieces = mesh.volume(), len(mesh.decompose())
 
     def problem(shape: TopoDS_Shape) -> tuple[str | None, float]:
-        """What is wrong with a fused cluster (None: nothing), and its volume (mm^3, to 1e-3: the check needs 1 %)."""
+        """What is wrong with a fused cluster (None: nothing), and its volume (mm^3, to 1e-3)."""
         vol, solids = _solid.volume_and_centre(shape, rel_error=1e-3)[0], len(_solid.solids_of(shape))
         if solids != pieces or abs(vol - mv) > _solid.VOLUME_TOLERANCE * mv:
             return f"{solids} solids ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3", vol

@@ -99,15 +99,22 @@ BAR_END_TRIM = 0.5
 """Each bar end stops this fraction of the way from the node centre to where the
 bar's end disk would touch the node sphere (see :func:`_bar_segments`)."""
 
-VOLUME_TOLERANCE = 0.01
-"""Largest accepted relative volume difference between a fuse and the mesh union."""
+VOLUME_TOLERANCE = 0.002
+"""Largest accepted relative volume difference between a fuse and the mesh union (0.2 %).
+
+The issue asked for 1 %, but OCCT fuses that come out valid yet short lose
+less than that: a jittered 5 mm lattice's batched fuse was 0.22 % short (its
+one-at-a-time fuse exact), and passed at 1 %. The check itself is good to far
+better: the 16-segment mesh union (``CHECK_SEGMENTS``) is within 0.03 % of a
+96-segment one on that lattice and 0.005 % on the wrist lattices, and the
+B-rep volumes are integrated to a bound of 1e-3 (measured within 5e-8)."""
 
 MESH_SEGMENTS = 24
 """Circle segments of the mesh union's cylinders and spheres (radii are
 volume-corrected, so 24 agree with 32 to 0.01 % on the wrist lattice; 64 costs 3-4 x the time of 32)."""
 
 CHECK_SEGMENTS = 16
-"""Circle segments of the mesh unions that check the B-rep. The check needs 1 %
+"""Circle segments of the mesh unions that check the B-rep. The check needs 0.2 %
 (``VOLUME_TOLERANCE``); on the faithful-optimised wrist lattice 16 segments give
 the volume of 24 to 0.005 % in 1.06 s instead of 1.6 s."""
 
@@ -788,7 +795,7 @@ def build_solid(
         min_edge_mm, merge_tol_mm: clean-up thresholds, see :func:`prepare_bars`.
 
     Every fuse (hub, leaf and merge) is checked against a manifold3d union of
-    the same primitives (solid count, volume within 1 %); the final solid by
+    the same primitives (solid count, volume within 0.2 %); the final solid by
     ``BRepCheck_Analyzer``, its solid count and its volume against the mesh
     union of all bars. A failed attempt is retried the next way (tree: other
     leaf sizes, then a fuzzy value); if all fail a :class:`StageError` lists

@@ -118,3 +118,17 @@ def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(monkeypatch)
     text, vol, mesh_vol, direct = hubs.run_cluster((nodes, cut, True))
     assert direct == 0  # the primitives' fuse was kept
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
+
+
+def test_a_cluster_half_a_percent_off_the_mesh_union_is_refused(monkeypatch):
+    """Valid fuses that come out short lose little (a jittered 5 mm lattice: 0.22 %), so the volume
+    check allows 0.2 %: with the mesh union 0.5 % larger than the B-rep, every way is refused."""
+    from splintcad.errors import StageError
+
+    bars = prepare_bars(cylinder_lattice(4, 3, 6.0, 20.0))
+    cut = hubs.plan_cuts(bars)
+    solid._init_worker(bars)
+    real = solid.mesh_of_segments
+    monkeypatch.setattr(solid, "mesh_of_segments", lambda *a: real(*a).scale([1.005 ** (1 / 3)] * 3))
+    with pytest.raises(StageError, match="volume"):
+        hubs.run_cluster((np.arange(len(bars.nodes)), cut, True))
