@@ -18,8 +18,9 @@ sphere; the union of all of them is the splint. Routes:
     optimiser makes of the paper's draft the hubs take 4.3 s against the
     tree's 47 s (2.6x a manifold3d union of the same bars), on the draft
     itself 8.5 s (5.0x) against 47 s, and on our faithful-optimised wrist
-    lattice 6.3 s (3.5x), where all three tree attempts broke (7 to 14 solids). Should the
-    directly built hubs fail the final checks, every hub is fused instead.
+    lattice 6.3 s (3.5x), where all three tree attempts broke (7 to 14
+    solids). Should the directly built hubs fail the final checks, every hub
+    is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
     leaves (``leaf_size`` primitives), each leaf fused in a worker process,
     the results fused pairwise up the tree, each level's merges again spread
