@@ -7,7 +7,7 @@ hubs then meet only on the cut disks, so the solid is the hubs' faces minus
 those disks, sewn along the cut circles: no boolean between hubs at all.
 
 A hub of one node whose bars share one radius is built face by face from
-closed-form curves (:mod:`splintcad.hub_faces`, about 11 ms); a hub of mixed
+closed-form curves (:mod:`splintcad.hub_faces`, about 12 ms); a hub of mixed
 radii, or one hub_faces refuses, is fused by OCCT (about 150 ms). Both run in
 worker processes.
 
@@ -212,18 +212,17 @@ def _cylinder(centre: np.ndarray, direction: np.ndarray, seam: np.ndarray, radiu
     return BRepBuilderAPI_MakeSolid(prim.Shell()).Solid()
 
 
-def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool):
-    """Bar k as an OCCT solid cylinder, whole or its piece at ``node`` (up to its cut), and as a segment
-    (start, end) for the mesh check."""
+def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool, solid: bool = True):
+    """Bar k, whole or its piece at ``node`` (up to its cut): as an OCCT solid cylinder (None unless
+    ``solid``) and as a segment (start, end) for the mesh check."""
     g = _geometry(bars)
     i, j = bars.edges[k]
     d, seam, length, t0, t1 = g["d"][k], g["seam"][k], g["length"][k], g["t0"][k], g["t1"][k]
-    p, q = bars.nodes[i], bars.nodes[j]
-    if whole or node == i:  # located at its first node either way
-        v1 = length - t1 if whole else cut[k]
-        return _cylinder(p, d, seam, bars.bar_radius[k], t0, v1), (p + t0 * d, p + v1 * d)
-    # The piece at j: same axis direction and seam as the piece at i.
-    return _cylinder(q, d, seam, bars.bar_radius[k], cut[k] - length, -t1), (q + (cut[k] - length) * d, q - t1 * d)
+    if whole or node == i:  # located at its first node
+        c, v0, v1 = bars.nodes[i], t0, length - t1 if whole else cut[k]
+    else:  # the piece at j: same axis direction and seam as the piece at i
+        c, v0, v1 = bars.nodes[j], cut[k] - length, -t1
+    return (_cylinder(c, d, seam, bars.bar_radius[k], v0, v1) if solid else None), (c + v0 * d, c + v1 * d)
 
 
 def _sphere(bars: _solid.BarSet, node: int) -> TopoDS_Shape:
@@ -232,8 +231,9 @@ def _sphere(bars: _solid.BarSet, node: int) -> TopoDS_Shape:
                                          gp_Dir(*f[1].tolist())), float(bars.node_radius[node])).Shape()
 
 
-def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray):
-    """OCCT primitives of a cluster, the same primitives as segments for the mesh check, and the cut-bar count."""
+def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray, solids: bool = True):
+    """OCCT primitives of a cluster (only if ``solids``), the same primitives as segments for the mesh
+    check, and the cut-bar count."""
     e = bars.edges
     inside = np.zeros(len(bars.nodes), bool)
     inside[nodes] = True
@@ -241,10 +241,11 @@ def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray):
     shapes, seg_a, seg_b = [], [], []
     for k in at.tolist():
         i, j = e[k]
-        shape, (a, b) = _piece(bars, k, i if inside[i] else j, cut, whole=bool(inside[i] and inside[j]))
+        shape, (a, b) = _piece(bars, k, i if inside[i] else j, cut, whole=bool(inside[i] and inside[j]),
+                               solid=solids)
         shapes.append(shape)
         seg_a.append(a), seg_b.append(b)
-    shapes += [_sphere(bars, v) for v in nodes.tolist()]
+    shapes += [_sphere(bars, v) for v in nodes.tolist()] if solids else []
     cut = int((inside[e[at, 0]] != inside[e[at, 1]]).sum())
     return shapes, (np.array(seg_a), np.array(seg_b), bars.bar_radius[at]), cut
 
@@ -343,7 +344,7 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
     bars = _solid._BARS
     assert bars is not None
     nodes, cuts, direct = job
-    shapes, (a, b, r), cut = _cluster_parts(bars, nodes, cuts)
+    (a, b, r), cut = _cluster_parts(bars, nodes, cuts, solids=False)[1:]
     mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes], _solid.CHECK_SEGMENTS)
     mv, pieces = mesh.volume(), len(mesh.decompose())
 
@@ -365,9 +366,10 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
         return _solid._fuse(solids), n
 
     def batched() -> tuple[TopoDS_Shape, int]:
-        return _solid._fuse(shapes), 0
+        return _solid._fuse(_cluster_parts(bars, nodes, cuts)[0]), 0
 
     def one_by_one() -> tuple[TopoDS_Shape, int]:
+        shapes = _cluster_parts(bars, nodes, cuts)[0]
         shape = shapes[0]
         for nxt in shapes[1:]:
             shape = _solid._fuse([shape, nxt])
@@ -464,7 +466,7 @@ def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
 
 
 DIRECT_BATCH = 8
-"""One-node hubs per worker job (each takes about 11 ms to build and 1.3 ms to pass as BRep text)."""
+"""One-node hubs per worker job (each takes about 12 ms to build and 0.9 ms to pass as BRep text)."""
 
 
 def fuse_hubs(bars: _solid.BarSet, workers: int,

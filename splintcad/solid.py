@@ -11,7 +11,7 @@ sphere; the union of all of them is the splint. Routes:
     is clear of everything else; each node's sphere with its bar pieces is a
     *hub*, and the hubs are sewn along the cut circles: no boolean between
     hubs. A hub of one node with equal bars is built face by face from its
-    closed-form intersection curves (:mod:`splintcad.hub_faces`, about 11 ms, no
+    closed-form intersection curves (:mod:`splintcad.hub_faces`, about 12 ms, no
     boolean at all); nodes too close to be kept apart form a cluster, whose
     hubs are built the same way (each bar inside it carried whole by one end)
     and then fused with each other in worker processes. On the lattice our
