@@ -15,10 +15,10 @@ sphere; the union of all of them is the splint. Routes:
     boolean at all); nodes too close to be kept apart form a cluster, whose
     hubs are built the same way (each bar inside it carried whole by one end)
     and then fused with each other in worker processes. On the lattice our
-    optimiser makes of the paper's draft the hubs take 4.3 s against the
+    optimiser makes of the paper's draft the hubs take 4.2 s against the
     tree's 47 s (2.6x a manifold3d union of the same bars), on the draft
-    itself 8.5 s (5.0x) against 47 s, and on our faithful-optimised wrist
-    lattice 6.3 s (3.5x), where all three tree attempts broke (7 to 14
+    itself 8.3 s (5.0x) against 47 s, and on our faithful-optimised wrist
+    lattice 5.9 s (3.4x), where all three tree attempts broke (7 to 14
     solids). Should the directly built hubs fail the final checks, every hub
     is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
