@@ -11,8 +11,10 @@ part's size; we mesh the shape ourselves with ``isRelative=False`` first.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -27,6 +29,8 @@ SEAM_JOIN_MM = 1e-6  # nodes this close on a seam or at a B-rep vertex are one p
 CRACK_MAX_EDGES = 40  # boundary loops up to this size may be T-junction cracks
 
 PLA_DENSITY_G_CM3 = 1.24
+
+_ASSEMBLY_OCCURRENCE_ID = re.compile(rb"NEXT_ASSEMBLY_USAGE_OCCURRENCE\('\d+'")
 
 
 def weight_g(volume_mm3: float, density_g_cm3: float = PLA_DENSITY_G_CM3) -> float:
@@ -66,8 +70,9 @@ def export_step(shape_or_parts, path: str | os.PathLike, *, label: str = "splint
 
     ``shape_or_parts``: a build123d Shape, or ``{label: shape}`` / a sequence of
     labelled shapes (e.g. ``top`` and ``bottom``), written as an assembly whose
-    product names are the labels. The timestamp is fixed so the same shape gives
-    the same file.
+    product names are the labels. The same shape gives the same file: the
+    timestamp is fixed, and the assembly occurrences, which OCCT numbers from a
+    counter that lasts as long as the process, are numbered 1, 2, ... in the file.
     """
     from build123d import Unit
     from build123d import export_step as b3d_export_step
@@ -77,6 +82,9 @@ def export_step(shape_or_parts, path: str | os.PathLike, *, label: str = "splint
     with atomic_path(path) as tmp:
         if not b3d_export_step(obj, str(tmp), unit=Unit.MM, timestamp="2021-03-01T00:00:00"):
             raise StageError(f"{path}: STEP writer failed")
+        number = itertools.count(1)
+        tmp.write_bytes(_ASSEMBLY_OCCURRENCE_ID.sub(
+            lambda _: b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('%d'" % next(number), tmp.read_bytes()))
     return path
 
 

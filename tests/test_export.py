@@ -31,6 +31,18 @@ def test_step_is_mm_and_named(part, tmp_path):
     assert import_step(path).volume == pytest.approx(part.volume, rel=1e-4)
 
 
+def test_assembly_step_is_the_same_file_every_time(part, tmp_path):
+    """OCCT numbers assembly occurrences from a counter that lasts as long as the process; written
+    twice in one process (a batch script), the same two-part assembly is still the same file."""
+    from build123d import Pos
+
+    parts = {"top": part, "bottom": Pos(0, 0, 50) * part}
+    first = export_step(parts, tmp_path / "first.step").read_bytes()
+    again = export_step(parts, tmp_path / "again.step").read_bytes()
+    assert b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('1'" in first
+    assert again == first
+
+
 def test_step_reads_back_same_volume(tmp_path):
     """The node spheres' frames decide whether STEP reads back right: with the
     pole axis farthest from the bars three sphere faces of this lattice came
