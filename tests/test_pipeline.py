@@ -94,3 +94,16 @@ def test_lattice_is_deterministic(example_build, tmp_path):
     state, _ = run_stages(BuildState(EXAMPLE, DesignParams()), upto_optimize, progress=None)
     write_lattice(state.lattice, tmp_path / "lattice.obj")
     assert (tmp_path / "lattice.obj").read_bytes() == (example_build / "lattice.obj").read_bytes()
+
+
+@pytest.mark.slow
+def test_build_outputs_are_deterministic(example_build, tmp_path):
+    """A second `splintcad build --example` in the same process (as a batch script runs them) writes
+    byte-identical lattices, STEP and STL files, and reports the same volumes."""
+    out = tmp_path / "again"
+    assert main(["build", "--example", "-o", str(out)]) == 0
+    for name in ("draft_lattice.obj", "lattice.obj", "splint.step", "top.stl", "bottom.stl"):
+        assert (out / name).read_bytes() == (example_build / name).read_bytes(), name
+    first, second = (json.loads((d / "report.json").read_text())["stages"] for d in (example_build, out))
+    assert first["solid"]["volume_mm3"] == second["solid"]["volume_mm3"]
+    assert first["splint"]["parts"] == second["splint"]["parts"]
