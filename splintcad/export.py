@@ -11,10 +11,13 @@ part's size; we mesh the shape ourselves with ``isRelative=False`` first.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 import os
 import re
+import uuid
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -31,6 +34,7 @@ CRACK_MAX_EDGES = 40  # boundary loops up to this size may be T-junction cracks
 PLA_DENSITY_G_CM3 = 1.24
 
 _ASSEMBLY_OCCURRENCE_ID = re.compile(rb"NEXT_ASSEMBLY_USAGE_OCCURRENCE\('\d+'")
+_3MF_UUID = re.compile(rb'p:UUID="[0-9a-fA-F-]{36}"')
 
 
 def weight_g(volume_mm3: float, density_g_cm3: float = PLA_DENSITY_G_CM3) -> float:
@@ -304,7 +308,8 @@ def export_3mf(shape_or_parts, path: str | os.PathLike, deflection_mm: float = 0
 
     The shapes are triangulated first with the absolute ``deflection_mm``; the
     Mesher is then called with a coarse relative deflection so it keeps that
-    (finer) triangulation instead of making its own relative one.
+    (finer) triangulation instead of making its own relative one. The objects'
+    UUIDs are derived from the content, so the same parts give the same file.
     """
     from build123d import Mesher, Shape
 
@@ -318,4 +323,24 @@ def export_3mf(shape_or_parts, path: str | os.PathLike, deflection_mm: float = 0
             mesher.add_shape(part, linear_deflection=1.0, angular_deflection=math.radians(angular_deflection_deg),
                              part_number=part.label or None)
         mesher.write(str(tmp))
+        _fix_3mf_uuids(tmp)
     return path
+
+
+def _fix_3mf_uuids(path: Path) -> None:
+    """Replace lib3mf's random object, component and build UUIDs by ones derived from the model's
+    content and their order, so the same parts give the same file (the zip entries' dates are fixed
+    already)."""
+    with zipfile.ZipFile(path) as archive:
+        entries = [(info, archive.read(info)) for info in archive.infolist()]
+    with zipfile.ZipFile(path, "w") as archive:
+        for info, data in entries:
+            if info.filename.endswith(".model"):
+                content = uuid.UUID(bytes=hashlib.sha256(_3MF_UUID.sub(b"", data)).digest()[:16])
+                number = itertools.count()
+                data = _3MF_UUID.sub(
+                    lambda _: b'p:UUID="%s"' % str(uuid.uuid5(content, str(next(number)))).encode(), data)
+            # A fresh entry: lib3mf's carries ZIP64 sizes of its own compressed data.
+            entry = zipfile.ZipInfo(info.filename, date_time=info.date_time)
+            entry.compress_type, entry.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
+            archive.writestr(entry, data)

@@ -1,5 +1,7 @@
 """Export: STEP names and units, watertight STL with absolute deflection, 3MF, weight."""
 
+import zipfile
+
 import pytest
 import trimesh
 
@@ -104,6 +106,10 @@ def test_3mf(part, tmp_path):
     scene = trimesh.load(path)
     mesh = trimesh.util.concatenate(list(scene.geometry.values()))
     assert mesh.volume == pytest.approx(part.volume, rel=0.01)
+    # lib3mf gives its objects random UUIDs; the file gets fixed ones: same part, same file.
+    again = export_3mf(part, tmp_path / "again.3mf", deflection_mm=0.05, angular_deflection_deg=10.0)
+    assert again.read_bytes() == path.read_bytes()
+    assert b'p:UUID="' in zipfile.ZipFile(again).read("3D/3dmodel.model")  # kept, not dropped
 
 
 def test_closed_surface_and_crack_closing():
