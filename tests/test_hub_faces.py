@@ -79,18 +79,22 @@ def test_direct_hubs_are_deterministic():
     assert solid._to_brep(one.part.wrapped) == solid._to_brep(two.part.wrapped)
 
 
-def test_a_tight_cluster_is_fused_from_direct_hubs():
-    """A lattice too tight to cut (6 mm struts, r = 2 mm) is one cluster. Fused from directly built hubs
-    (each bar carried whole by one end), it is the same valid solid as the fuse of its primitives,
-    and the same BRep text every time."""
+@pytest.fixture
+def tight():
+    """A lattice too tight to cut (6 mm struts, r = 2 mm), its bars known to run_cluster: (bars, cuts, all nodes)."""
     bars = prepare_bars(cylinder_lattice(4, 3, 6.0, 20.0))
-    cut = hubs.plan_cuts(bars)
+    solid._init_worker(bars)
+    return bars, hubs.plan_cuts(bars), np.arange(len(bars.nodes))
+
+
+def test_a_tight_cluster_is_fused_from_direct_hubs(tight):
+    """The tight lattice is one cluster. Fused from directly built hubs (each bar carried whole by one
+    end), it is the same valid solid as the fuse of its primitives, and the same BRep text every time."""
+    bars, cut, nodes = tight
     label = hubs.plan_clusters(bars, cut)
     assert np.isnan(cut).all() and (label == 0).all()
-    owner = hubs._owners(bars, np.arange(len(bars.nodes)))
+    owner = hubs._owners(bars, nodes)
     assert (owner >= 0).all()  # every bar carried by one of its ends
-    solid._init_worker(bars)
-    nodes = np.arange(len(bars.nodes))
     text, vol, mesh_vol, direct = hubs.run_cluster((nodes, cut, True))
     _, fused_vol, _, none = hubs.run_cluster((nodes, cut, False))
     assert none == 0 and direct == len(nodes)
@@ -101,13 +105,10 @@ def test_a_tight_cluster_is_fused_from_direct_hubs():
     assert hubs.run_cluster((nodes, cut, True))[0] == text  # deterministic
 
 
-def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(monkeypatch):
+def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(tight, monkeypatch):
     """The hub fuse of a cluster is checked like any fuse: a wrong one (a hub missing) is caught
     by the volume check and the cluster is fused again from its primitives."""
-    bars = prepare_bars(cylinder_lattice(4, 3, 6.0, 20.0))
-    cut = hubs.plan_cuts(bars)
-    solid._init_worker(bars)
-    nodes = np.arange(len(bars.nodes))
+    _, cut, nodes = tight
     real = hubs._cluster_solids
 
     def one_hub_left_out(*args):
@@ -120,15 +121,13 @@ def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(monkeypatch)
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
 
 
-def test_a_cluster_half_a_percent_off_the_mesh_union_is_refused(monkeypatch):
+def test_a_cluster_half_a_percent_off_the_mesh_union_is_refused(tight, monkeypatch):
     """Valid fuses that come out short lose little (a jittered 5 mm lattice: 0.22 %), so the volume
     check allows 0.2 %: with the mesh union 0.5 % larger than the B-rep, every way is refused."""
     from splintcad.errors import StageError
 
-    bars = prepare_bars(cylinder_lattice(4, 3, 6.0, 20.0))
-    cut = hubs.plan_cuts(bars)
-    solid._init_worker(bars)
+    _, cut, nodes = tight
     real = solid.mesh_of_segments
     monkeypatch.setattr(solid, "mesh_of_segments", lambda *a: real(*a).scale([1.005 ** (1 / 3)] * 3))
     with pytest.raises(StageError, match="volume"):
-        hubs.run_cluster((np.arange(len(bars.nodes)), cut, True))
+        hubs.run_cluster((nodes, cut, True))
