@@ -28,9 +28,10 @@ x . a_k > h around the bars, bounded by loops of those same arcs.
 
 Every edge is made once and shared by its two faces, with a parameter curve
 (pcurve) on each: exact lines for the circles on their own cylinder and the
-seams; elsewhere B-splines of degree 5 to 8 fitted to ``FIT_ERROR_MM`` (checked
-between the samples), bar j's ellipse pcurve being bar k's under an exact
-affine map. Edge and vertex tolerance is ``TOLERANCE_MM``.
+seams; elsewhere B-splines fitted to ``FIT_ERROR_MM`` (checked between the
+samples): one Bezier span of degree 8 where that is close enough (93 % of
+them on the wrist lattices), else OCCT's approximation of degree 5 to 8 with
+more spans. Bar j's ellipse pcurve is bar k's under an exact affine map. Edge and vertex tolerance is ``TOLERANCE_MM``.
 
 The sphere's frame. Where it can, the sphere's poles and its seam half-circle
 lie inside the bars' caps, so no sphere face touches them and each face is a
@@ -48,6 +49,8 @@ volume against the mesh union), so a mistake here cannot pass silently.
 """
 
 from __future__ import annotations
+
+from math import comb
 
 import numpy as np
 from OCP.BRep import BRep_Builder
@@ -194,6 +197,37 @@ def _approximate(uv: np.ndarray, t: np.ndarray):
     return curve
 
 
+def _bernstein(s: np.ndarray, degree: int) -> np.ndarray:
+    """(len(s), degree + 1) Bernstein basis at s in [0, 1]."""
+    i = np.arange(degree + 1)
+    return np.array([comb(degree, k) for k in i]) * s[:, None] ** i * (1.0 - s[:, None]) ** (degree - i)
+
+
+BEZIER_DEGREE = 8
+_BEZ_ALL = _bernstein(np.linspace(0.0, 1.0, 33), BEZIER_DEGREE)  # the 17 samples (even rows) and midpoints
+# Least squares for the inner poles with the end poles on the end samples (a Bezier passes through those).
+_BEZ_INNER = np.linalg.pinv(_BEZ_ALL[::2, 1:-1])
+
+
+def _bezier(uv_all: np.ndarray, t0: float, t1: float):
+    """One Bezier span of degree 8 (a B-spline without inner knots) fitted to 17 (u, v) samples
+    uniform in t0..t1, and its largest error (u, v units) at those and the 16 points halfway;
+    numpy least squares with one fixed matrix: 29 us, against 154 us for Geom2dAPI_PointsToBSpline
+    and its check."""
+    uv = uv_all[::2]
+    ends = np.stack([uv[0], uv[-1]])
+    inner = _BEZ_INNER @ (uv - _BEZ_ALL[::2, [0, -1]] @ ends)
+    poles = np.vstack([uv[:1], inner, uv[-1:]])
+    err = np.abs(_BEZ_ALL @ poles - uv_all)
+    arr = TColgp_Array1OfPnt2d(1, len(poles))
+    for i, (u, v) in enumerate(poles.tolist(), start=1):
+        arr.SetValue(i, gp_Pnt2d(u, v))
+    knots, mults = TColStd_Array1OfReal(1, 2), TColStd_Array1OfInteger(1, 2)
+    knots.SetValue(1, t0), knots.SetValue(2, t1)
+    mults.SetValue(1, BEZIER_DEGREE + 1), mults.SetValue(2, BEZIER_DEGREE + 1)
+    return Geom2d_BSplineCurve(arr, knots, mults, BEZIER_DEGREE), err
+
+
 def _mapped(pc, su: float, ou: float, sv: float, ov: float = 0.0):
     """The 2D B-spline ``pc`` under (u, v) -> (su u + ou, sv v + ov), same parameter."""
     n = pc.NbPoles()
@@ -270,9 +304,11 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
     """The pcurve of ``curve`` (t0..t1) on ``surf``, its u starting in [u_lo, u_lo + 2 pi), and its
     sampled (u, v) points.
 
-    Fitted through 17 samples, then checked halfway between them; the samples
-    double until the pcurve is within ``FIT_ERROR_MM`` (measured on the
-    surface) of the curve there. After the first miss they are spaced by
+    Fitted to 17 samples, then checked halfway between them (and, for the
+    Bezier, on them): first as one Bezier span (:func:`_bezier`), then by
+    OCCT, the samples doubling
+    until the pcurve is within ``FIT_ERROR_MM`` (measured on the surface) of
+    the curve there. After the first miss they are spaced by
     (u, v) arc length as much as by t: a sphere arc passing near a pole
     sweeps u fast there, and uniform samples left such arcs 3e-7 mm off even at 257.
     """
@@ -285,6 +321,10 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
             t_all = np.interp(np.linspace(0.0, 1.0, 2 * n - 1), spacing, dense_t)
         uv_all = surf.uv(curve(t_all), u_lo)
         t, uv = t_all[::2], uv_all[::2]
+        if spacing is None and n == 17:
+            pc, err_uv = _bezier(uv_all, t0, t1)
+            if float((err_uv * scale).max()) <= FIT_ERROR_MM:
+                return pc, uv
         pc = _approximate(uv, t)
         got = np.array([(p.X(), p.Y()) for p in map(pc.Value, t_all[1::2].tolist())])
         err = float((np.abs(got - uv_all[1::2]) * scale).max())

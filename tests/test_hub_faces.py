@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from splintcad import hubs, solid
-from splintcad.hub_faces import NotDirect, _pieces, _sphere_frame
+from splintcad.hub_faces import FIT_ERROR_MM, NotDirect, _Curve, _fit, _pieces, _sphere_frame, _Surface
 from splintcad.solid import build_solid, prepare_bars
 from splintcad.synthetic import cylinder_lattice
 
@@ -55,6 +55,31 @@ def test_envelope_of_two_bars_is_closed_form():
     # Centred on the seam, the ellipse is split there (every bar face has a vertex at u = 0).
     pieces = _pieces(h, np.array([0.0, c]), np.array([0.0, 0.0]), np.array([]))
     assert [p[2] for p in pieces] == [1, -1, 1]
+
+
+def test_pcurves_are_within_the_fit_error_on_and_between_their_samples():
+    """An ellipse arc on its cylinder takes the one-span Bezier; a long sphere arc near the pole
+    does not, and is fitted by OCCT instead. Both pcurves are within FIT_ERROR_MM of the curve
+    at 1,000 parameters (not just where the fit was checked)."""
+    r, c = 2.0, 3.0
+    cyl = _Surface(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), r, sphere=False)
+    ellipse = _Curve(np.zeros(3), np.array([r, 0, c]), np.array([0, r, 0]))  # on the cylinder, w = c cos t
+    sph = _Surface(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), 2.5, sphere=True)
+    # A circle of the sphere passing 1 degree from its north pole: u sweeps fast there.
+    tilt, alpha = np.radians(12.0), np.radians(11.0)
+    n, e1 = np.array([np.sin(tilt), 0, np.cos(tilt)]), np.array([np.cos(tilt), 0, -np.sin(tilt)])
+    near_pole = _Curve(2.5 * np.cos(alpha) * n, 2.5 * np.sin(alpha) * e1, 2.5 * np.sin(alpha) * np.cross(n, e1))
+    for curve, surf, (t0, t1), span in [(ellipse, cyl, (-1.2, 1.4), 1), (near_pole, sph, (2.2, 4.0), None)]:
+        pc, _ = _fit(curve, t0, t1, surf, -np.pi)
+        t = np.linspace(t0, t1, 1000)
+        got = np.array([(p.X(), p.Y()) for p in map(pc.Value, t.tolist())])
+        want = surf.uv(curve(t), got[0, 0] - 1e-6)
+        scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])
+        assert (np.abs(got - want) * scale).max() <= FIT_ERROR_MM
+        if span:
+            assert (pc.Degree(), pc.NbKnots()) == (8, 2)
+        else:
+            assert pc.NbKnots() > 2
 
 
 def test_bars_of_different_radius_are_left_to_the_fuse():
