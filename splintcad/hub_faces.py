@@ -350,14 +350,35 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np
     cap circle, since a pcurve near a pole turns fast. Where no frame has the seam
     inside (bars on one side only, as at a lattice corner), the north pole must
     still be in a cap, and the poles as far from the circles as can be.
+
+    The seams are sampled for the four candidates farthest from the circles
+    first, and for the rest only if none of those has its seam inside: the
+    choice is the same as sampling all of them at once.
     """
-    theta = np.linspace(0.0, np.pi, 37)
-    phi = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
     i, j = np.triu_indices(len(a), 1)
     poles = np.vstack([a, a[i] + a[j], a.sum(axis=0)[None, :]])
     norm = np.linalg.norm(poles, axis=1)
     poles = poles[norm > 1e-6] / norm[norm > 1e-6, None]
     poles = poles[(poles @ a.T).max(axis=1) > cos_alpha]  # the north pole must be inside a cap (a bar's own is)
+    # Angular distance of either pole from the nearest cap circle; candidates farthest first.
+    za = poles @ a.T
+    gap = np.abs(np.arccos(np.clip(np.stack([za, -za]), -1.0, 1.0)) - np.arccos(cos_alpha)).min(axis=(0, 2))
+    poles = poles[np.argsort(-gap, kind="stable")]
+    for lo, hi in ((0, 4), (4, len(poles))):
+        rim, k, clear = _seams(poles[lo:hi], a, cos_alpha)
+        if clear.any():
+            best = int(np.argmax(clear))
+            return (poles[lo + best], rim[best, k[best]]), True
+        if lo == 0:
+            first = rim[0, k[0]]
+    return (poles[0], first), False
+
+
+def _seams(poles: np.ndarray, a: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each pole: its 36 seam directions (p, 36, 3), the one whose half-circle lies deepest in
+    the caps, and whether that one is inside them by ``POLE_MARGIN``."""
+    theta = np.linspace(0.0, np.pi, 37)
+    phi = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
     ref = np.where(np.abs(poles[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     e1 = np.cross(poles, ref)
     e1 /= np.linalg.norm(e1, axis=1)[:, None]
@@ -367,12 +388,7 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np
            + np.sin(theta)[None, None, :, None] * rim[:, :, None, :])  # (p, 36, 37, 3) seam half-circles
     depth = (pts @ a.T).max(axis=3).min(axis=2) - cos_alpha  # (p, 36) worst point of each seam
     k = np.argmax(depth, axis=1)
-    # Angular distance of either pole from the nearest cap circle.
-    za = poles @ a.T
-    gap = np.abs(np.arccos(np.clip(np.stack([za, -za]), -1.0, 1.0)) - np.arccos(cos_alpha)).min(axis=(0, 2))
-    clear = depth[np.arange(len(poles)), k] >= POLE_MARGIN
-    best = int(np.argmax(np.where(clear, gap, -np.inf) if clear.any() else gap))
-    return (poles[best], rim[best, k[best]]), bool(clear.any())
+    return rim, k, depth[np.arange(len(poles)), k] >= POLE_MARGIN
 
 
 def _seam_edges(hb: _HubBuilder, sph: _Surface, crossings: list[int], south_in_face: bool) -> list:
