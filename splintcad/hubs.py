@@ -57,6 +57,8 @@ from __future__ import annotations
 import numpy as np
 from OCP.BRep import BRep_Builder
 from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
+from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
+from OCP.BRepLib import BRepLib
 from OCP.BRepBuilderAPI import (BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid, BRepBuilderAPI_MakeWire,
                                 BRepBuilderAPI_Sewing)
 from OCP.BRepPrim import BRepPrim_Cylinder
@@ -338,9 +340,10 @@ def _is_disk(face) -> bool:
     return len(edges) == 1 and BRepAdaptor_Curve(edges[0]).GetType() == GeomAbs_Circle
 
 
-def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float, float, int]:
+def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float, float, int, float]:
     """Worker: fuse one cluster (its nodes, every bar's cut, whether to fuse it from direct hubs) and
-    check it; return (BRep text, volume mm^3, mesh-union volume mm^3, directly built hubs in it)."""
+    check it; return (BRep text, volume mm^3, mesh-union volume mm^3, directly built hubs in it, the
+    volume mm^3 its faces other than the cut disks add to the sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
     nodes, cuts, direct = job
@@ -348,16 +351,16 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
     mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes], _solid.CHECK_SEGMENTS)
     mv, pieces = mesh.volume(), len(mesh.decompose())
 
-    def problem(shape: TopoDS_Shape) -> tuple[str | None, float]:
-        """What is wrong with a fused cluster (None: nothing), and its volume (mm^3, to 1e-3)."""
+    def problem(shape: TopoDS_Shape) -> tuple[str | None, float, list]:
+        """What is wrong with a fused cluster (None: nothing), its volume (mm^3, to 1e-3) and its planar faces."""
         vol, solids = _solid.volume_and_centre(shape, rel_error=1e-3)[0], len(_solid.solids_of(shape))
         if solids != pieces or abs(vol - mv) > _solid.VOLUME_TOLERANCE * mv:
-            return f"{solids} solids ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3", vol
+            return f"{solids} solids ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3", vol, []
         planar = [f for f in _solid.subshapes(shape, TopAbs_FACE) if BRepAdaptor_Surface(f).GetType() == GeomAbs_Plane]
         if len(planar) != cut or not all(_is_disk(f) for f in planar):
             return (f"{len(planar)} planar faces for {cut} cut bars "
-                    "(a cut disk is not whole: the cluster plan missed a contact)"), vol
-        return None, vol
+                    "(a cut disk is not whole: the cluster plan missed a contact)"), vol, planar
+        return None, vol, planar
 
     def from_hubs() -> tuple[TopoDS_Shape, int]:
         solids, n = _cluster_solids(bars, nodes, cuts)
@@ -386,9 +389,9 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
         except (NotDirect, StageError) as exc:
             problems.append(str(exc))
             continue
-        why, vol = problem(shape)
+        why, vol, disks = problem(shape)
         if why is None:
-            return _solid._to_brep(shape), vol, mv, n
+            return _solid._to_brep(shape), vol, mv, n, vol - face_volume(disks)
         problems.append(why)
     raise StageError(f"hub of nodes {nodes.tolist()}: " + "; ".join(problems))
 
@@ -396,13 +399,28 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
 # --------------------------------------------------------------------------
 # all clusters, sewn
 # --------------------------------------------------------------------------
-def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_Shape, float]:
-    """Sew the fused clusters' faces, cut disks left out, and the directly built hubs' ``faces``
-    into closed shells, one solid each.
+def face_volume(faces) -> float:
+    """What ``faces`` (a list, or a shape: its faces) add to the volume of a solid they bound (mm^3):
+    each face's cone to the origin, integrated as OCCT does for a solid (adaptive, to 1e-3).
 
-    Returns a compound of the solids (one per shell) and its volume
-    (mm^3). Raises :class:`StageError` when an edge stays free or is shared by
-    more than two faces.
+    About one fixed point these add up: the sewn solid's volume is the sum over
+    the hubs and clusters sewn into it, computed by the workers that built
+    them. (BRepGProp's own functions integrate about a point of their choosing,
+    which is only the same for a closed shape.)
+    """
+    if isinstance(faces, TopoDS_Shape):
+        faces = _solid.subshapes(faces, TopAbs_FACE)
+    origin = gp_Pnt(0.0, 0.0, 0.0)
+    return float(sum(BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), origin, 1e-3).Mass()
+                     for f in faces))
+
+
+def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> TopoDS_Shape:
+    """Sew the fused clusters' faces, cut disks left out, and the directly built hubs' ``faces``
+    into closed shells, one solid each, and return a compound of the solids.
+
+    Raises :class:`StageError` when an edge stays free or is shared by more
+    than two faces, or a shell does not bound a solid.
     """
     sew = BRepBuilderAPI_Sewing(SEW_TOLERANCE_MM)
     for shape in shapes:
@@ -415,20 +433,17 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_S
     if sew.NbFreeEdges() or sew.NbMultipleEdges():
         raise StageError(f"sewing the hubs left {sew.NbFreeEdges()} free and {sew.NbMultipleEdges()} "
                          "multiple edges")
-    solids, total = [], 0.0
-    for shell in _solid.subshapes(sew.SewedShape(), TopAbs_SHELL):
-        sol = BRepBuilderAPI_MakeSolid(shell).Solid()
-        vol = _solid.volume_and_centre(sol, rel_error=1e-3)[0]
-        # Hub faces keep their outward orientation; a shell sewn the other way round has negative volume.
-        solids.append(sol if vol > 0 else sol.Reversed())
-        total += abs(vol)
     # A compound even for one solid, like a fuse result (build123d's Part wants one).
     comp = TopoDS_Compound()
     builder = BRep_Builder()
     builder.MakeCompound(comp)
-    for sol in solids:
+    for shell in _solid.subshapes(sew.SewedShape(), TopAbs_SHELL):
+        sol = BRepBuilderAPI_MakeSolid(shell).Solid()
+        # Sewing may turn a shell the other way round: orient it so the solid is its inside.
+        if not BRepLib.OrientClosedSolid_s(sol):
+            raise StageError("a sewn shell does not bound a solid")
         builder.Add(comp, sol)
-    return comp, total
+    return comp
 
 
 def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray,
@@ -447,9 +462,10 @@ def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray,
     return faces, cuts, sign
 
 
-def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
+def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int], float]:
     """Worker: build one-node hubs directly (their nodes, every bar's cut); return (BRep text of a
-    compound of their faces, the nodes that cannot be built directly and must be fused)."""
+    compound of their faces, the nodes that cannot be built directly and must be fused, the volume
+    mm^3 the faces add to the sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
     nodes, cut = job
@@ -462,7 +478,7 @@ def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int]]:
                 builder.Add(comp, f)
         except NotDirect:
             refused.append(node)
-    return _solid._to_brep(comp), refused
+    return _solid._to_brep(comp), refused, face_volume(comp)
 
 
 DIRECT_BATCH = 8
@@ -504,7 +520,7 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
         nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)
         batches = [nodes[i:i + DIRECT_BATCH] for i in range(0, len(nodes), DIRECT_BATCH)]
         direct_done = list(run(run_direct, [(b, cut) for b in batches]))
-        refused = [n for _, r in direct_done for n in r]
+        refused = [n for _, r, _ in direct_done for n in r]
         timing["direct_hubs"] = len(nodes) - len(refused)
         parts = list(fused_done) + list(run(run_cluster, [(np.array([n]), cut, False) for n in refused]))
         timing["cluster_direct_hubs"] = sum(p[3] for p in parts)
@@ -514,7 +530,8 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
         if pool is not None:
             pool.shutdown()
     t = time.perf_counter()
-    faces = [f for text, _ in direct_done for f in _solid.subshapes(_solid._from_brep(text), TopAbs_FACE)]
-    shape, volume = sew_clusters([_solid._from_brep(p[0]) for p in parts], faces)
+    faces = [f for text, _, _ in direct_done for f in _solid.subshapes(_solid._from_brep(text), TopAbs_FACE)]
+    shape = sew_clusters([_solid._from_brep(p[0]) for p in parts], faces)
+    volume = sum(p[4] for p in parts) + sum(v for _, _, v in direct_done)
     timing["sew_s"] = round(time.perf_counter() - t, 2)
     return shape, volume, mesh, timing

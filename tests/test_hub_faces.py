@@ -120,8 +120,8 @@ def test_a_tight_cluster_is_fused_from_direct_hubs(tight):
     assert np.isnan(cut).all() and (label == 0).all()
     owner = hubs._owners(bars, nodes)
     assert (owner >= 0).all()  # every bar carried by one of its ends
-    text, vol, mesh_vol, direct = hubs.run_cluster((nodes, cut, True))
-    _, fused_vol, _, none = hubs.run_cluster((nodes, cut, False))
+    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True))
+    _, fused_vol, _, none, _ = hubs.run_cluster((nodes, cut, False))
     assert none == 0 and direct == len(nodes)
     shape = solid._from_brep(text)
     assert solid.is_valid(shape) and len(solid.solids_of(shape)) == 1
@@ -141,7 +141,7 @@ def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(tight, monke
         return solids[1:], direct
 
     monkeypatch.setattr(hubs, "_cluster_solids", one_hub_left_out)
-    text, vol, mesh_vol, direct = hubs.run_cluster((nodes, cut, True))
+    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True))
     assert direct == 0  # the primitives' fuse was kept
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
 

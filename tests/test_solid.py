@@ -169,6 +169,20 @@ def test_hubs_and_tree_build_the_same_solid():
     assert hubs.volume_mm3 == pytest.approx(tree.volume_mm3, rel=1e-4)
 
 
+def test_two_separate_lattices_are_two_solids():
+    """Two patches far apart: the sewn hubs make two solids, each the right way out, and the volume
+    summed from the hubs' faces is the two solids' integrated volume."""
+    a = cylinder_patch(4, 3)
+    both = Lattice(np.vstack([a.vertices, a.vertices + [200.0, 0.0, 0.0]]),
+                   np.vstack([a.faces, a.faces + len(a.vertices)]))
+    res = build_solid(both, method="hubs", workers=1)
+    one = build_solid(a, method="hubs", workers=1)
+    assert res.solids == 2 and res.part.is_valid and not res.attempts
+    volumes = [s.volume for s in res.part.solids()]
+    assert volumes == pytest.approx([one.volume_mm3] * 2, rel=1e-6)
+    assert res.volume_mm3 == pytest.approx(sum(volumes), rel=1e-6)
+
+
 def test_unknown_method_is_refused():
     with pytest.raises(ValueError, match="method"):
         build_solid(cylinder_patch(3, 2), method="magic")
