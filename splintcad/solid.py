@@ -106,18 +106,20 @@ VOLUME_TOLERANCE = 0.002
 The issue asked for 1 %, but OCCT fuses that come out valid yet short lose
 less than that: a jittered 5 mm lattice's batched fuse was 0.22 % short (its
 one-at-a-time fuse exact), and passed at 1 %. The check itself is good to far
-better: the 16-segment mesh union (``CHECK_SEGMENTS``) is within 0.03 % of a
-96-segment one on that lattice and 0.005 % on the wrist lattices, and the
+better: the 12-segment mesh union (``CHECK_SEGMENTS``) is within 0.03 % of a
+96-segment one on such a lattice and 0.012 % on the wrist lattices, and the
 B-rep volumes are integrated to a bound of 1e-3 (measured within 5e-8)."""
 
 MESH_SEGMENTS = 24
 """Circle segments of the mesh union's cylinders and spheres (radii are
 volume-corrected, so 24 agree with 32 to 0.01 % on the wrist lattice; 64 costs 3-4 x the time of 32)."""
 
-CHECK_SEGMENTS = 16
+CHECK_SEGMENTS = 12
 """Circle segments of the mesh unions that check the B-rep. The check needs 0.2 %
-(``VOLUME_TOLERANCE``); on the faithful-optimised wrist lattice 16 segments give
-the volume of 24 to 0.005 % in 1.06 s instead of 1.6 s."""
+(``VOLUME_TOLERANCE``). Against 96 segments: 12 are 0.012 % large on the wrist
+lattices and 0.029 % on a jittered 5 mm lattice (16: 0.007 and 0.023 %); the
+union of the faithful-optimised wrist lattice takes 0.71 s instead of 1.04 s
+(on both cores; manifold3d is threaded)."""
 
 
 # --------------------------------------------------------------------------
