@@ -57,10 +57,10 @@ from __future__ import annotations
 import numpy as np
 from OCP.BRep import BRep_Builder
 from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
-from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
-from OCP.BRepLib import BRepLib
 from OCP.BRepBuilderAPI import (BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid, BRepBuilderAPI_MakeWire,
                                 BRepBuilderAPI_Sewing)
+from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
+from OCP.BRepLib import BRepLib
 from OCP.BRepPrim import BRepPrim_Cylinder
 from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
 from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Plane
