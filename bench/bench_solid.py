@@ -1,8 +1,8 @@
 """Benchmark: OCCT B-rep (build_solid, node hubs and bisection tree) vs manifold3d mesh union of the same bars.
 
 Prints, per lattice size and method, the median wall time over ``--repeats``
-runs made in the same process one after the other, the manifold3d union's
-median from the same runs, and the ratio.
+runs made in the same process one after the other (after one untimed warm-up
+build), the manifold3d union's median from the same runs, and the ratio.
 
     .venv/bin/python bench/bench_solid.py --sizes 200 700 --repeats 3 --methods hubs tree
 
@@ -52,6 +52,10 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--methods", nargs="+", default=["hubs", "tree"], choices=["hubs", "tree", "auto"])
     args = ap.parse_args()
+    # One untimed build first: the first one in a process also pays one-time costs (imports, OCCT's
+    # lazy set-up; about 1 s), which the first timed run of the first lattice would otherwise carry.
+    build_solid(prepare_bars(patch(50)), method="hubs", workers=args.workers)
+    mesh_union(prepare_bars(patch(50)))
     print(f"{'lattice':>15} {'edges':>6} {'bars':>5} {'method':>6} {'occt s':>8} {'manifold s':>10} {'ratio':>6} "
           f"{'vol diff %':>10} {'solids':>6} valid")
     for name, lattice in (x for size in args.sizes for x in lattices_for(size)):
