@@ -567,7 +567,8 @@ class _Hub:
     def _vertices(self) -> None:
         """One vertex per piece start, merged across bars (a triple point is found from two or three)."""
         starts = [(k, p[0]) for k in range(self.m) for p in self.pieces[k]]
-        xyz = np.array([self.point(k, np.array([u]), self.envelope(k, u))[0] for k, u in starts])
+        u_of = [np.array([p[0] for p in pieces]) for pieces in self.pieces]
+        xyz = np.vstack([self.point(k, u, self.envelope(k, u)) for k, u in enumerate(u_of)])  # in starts' order
         pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, self.r), output_type="ndarray")
         n = len(xyz)
         lab = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
