@@ -5,8 +5,8 @@ centre c and m bar pieces of one radius r, each a cylinder whose axis runs
 through c. For that case every curve of the fused surface is known exactly, so
 the faces can be built directly instead of asking a boolean to find them
 (which costs OCCT about 150 ms per hub, most of it intersecting and
-classifying; building the faces here takes about 12 ms, most of it fitting
-pcurves).
+classifying; building the faces here takes about 10 ms, a third of it
+fitting pcurves).
 
 The geometry. Let a_k be bar k's outward unit direction and measure a point of
 its cylinder by its angle u (about the bar's axis, from its seam direction) and

@@ -7,7 +7,7 @@ hubs then meet only on the cut disks, so the solid is the hubs' faces minus
 those disks, sewn along the cut circles: no boolean between hubs at all.
 
 A hub of one node whose bars share one radius is built face by face from
-closed-form curves (:mod:`splintcad.hub_faces`, about 12 ms); a hub of mixed
+closed-form curves (:mod:`splintcad.hub_faces`, about 10 ms); a hub of mixed
 radii, or one hub_faces refuses, is fused by OCCT (about 150 ms). Both run in
 worker processes.
 
@@ -482,7 +482,8 @@ def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int], fl
 
 
 DIRECT_BATCH = 8
-"""One-node hubs per worker job (each takes about 12 ms to build and 0.9 ms to pass as BRep text)."""
+"""One-node hubs per worker job (each takes about 10 ms to build, 1.4 ms to integrate its faces' volume and
+0.7 ms to pass as BRep text)."""
 
 
 def fuse_hubs(bars: _solid.BarSet, workers: int,

@@ -11,15 +11,15 @@ sphere; the union of all of them is the splint. Routes:
     is clear of everything else; each node's sphere with its bar pieces is a
     *hub*, and the hubs are sewn along the cut circles: no boolean between
     hubs. A hub of one node with equal bars is built face by face from its
-    closed-form intersection curves (:mod:`splintcad.hub_faces`, about 12 ms, no
+    closed-form intersection curves (:mod:`splintcad.hub_faces`, about 10 ms, no
     boolean at all); nodes too close to be kept apart form a cluster, whose
     hubs are built the same way (each bar inside it carried whole by one end)
     and then fused with each other in worker processes. On the lattice our
-    optimiser makes of the paper's draft the hubs take 4.2 s against the
-    tree's 47 s (2.6x a manifold3d union of the same bars), on the draft
-    itself 8.3 s (5.0x) against 47 s, and on our faithful-optimised wrist
-    lattice 5.9 s (3.4x), where all three tree attempts broke (7 to 14
-    solids). Should the directly built hubs fail the final checks, every hub
+    optimiser makes of the paper's draft the hubs take 3.8-4.6 s against the
+    tree's 47 s (1.9-2.2x a manifold3d union of the same bars), on the draft
+    itself 8.8-9.5 s (4.3-4.5x) against 47 s, and on our faithful-optimised
+    wrist lattice 5.7-6.0 s (2.9-3.1x), where all three tree attempts broke
+    (7 to 14 solids). Should the directly built hubs fail the final checks, every hub
     is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
     leaves (``leaf_size`` primitives), each leaf fused in a worker process,
