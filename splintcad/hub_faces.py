@@ -29,9 +29,11 @@ x . a_k > h around the bars, bounded by loops of those same arcs.
 Every edge is made once and shared by its two faces, with a parameter curve
 (pcurve) on each: exact lines for the circles on their own cylinder and the
 seams; elsewhere B-splines fitted to ``FIT_ERROR_MM`` (checked between the
-samples): one Bezier span of degree 8 where that is close enough (93 % of
-them on the wrist lattices), else OCCT's approximation of degree 5 to 8 with
-more spans. Bar j's ellipse pcurve is bar k's under an exact affine map. Edge and vertex tolerance is ``TOLERANCE_MM``.
+samples): one Bezier span of degree 8 where that is close enough (93 % of the
+one-node hubs' pcurves on the wrist lattices, 75 % in their tight clusters),
+else OCCT's approximation of degree 5 to 8 with more spans. Bar j's ellipse
+pcurve is bar k's under an exact affine map. Edge and vertex tolerance is
+``TOLERANCE_MM``.
 
 The sphere's frame. Where it can, the sphere's poles and its seam half-circle
 lie inside the bars' caps, so no sphere face touches them and each face is a
@@ -306,9 +308,8 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
 
     Fitted to 17 samples, then checked halfway between them (and, for the
     Bezier, on them): first as one Bezier span (:func:`_bezier`), then by
-    OCCT, the samples doubling
-    until the pcurve is within ``FIT_ERROR_MM`` (measured on the surface) of
-    the curve there. After the first miss they are spaced by
+    OCCT, the samples doubling until the pcurve is within ``FIT_ERROR_MM``
+    (measured on the surface) of the curve there. After the first miss they are spaced by
     (u, v) arc length as much as by t: a sphere arc passing near a pole
     sweeps u fast there, and uniform samples left such arcs 3e-7 mm off even at 257.
     """
@@ -365,6 +366,8 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np
     gap = np.abs(np.arccos(np.clip(np.stack([za, -za]), -1.0, 1.0)) - np.arccos(cos_alpha)).min(axis=(0, 2))
     poles = poles[np.argsort(-gap, kind="stable")]
     for lo, hi in ((0, 4), (4, len(poles))):
+        if lo >= len(poles):
+            break
         rim, k, clear = _seams(poles[lo:hi], a, cos_alpha)
         if clear.any():
             best = int(np.argmax(clear))

@@ -490,7 +490,8 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
               direct: bool = True) -> tuple[TopoDS_Shape, float, tuple[float, int], dict]:
     """The solid of all bars by clusters of node hubs, sewn.
 
-    Returns (shape, its volume mm^3, (mesh-union volume mm^3, mesh-union pieces), timings).
+    Returns (shape, its volume mm^3 (summed over its faces, :func:`face_volume`), (mesh-union volume mm^3,
+    mesh-union pieces), timings).
     With ``direct``, one-node clusters are built face by face
     (:mod:`splintcad.hub_faces`); the rest, and the hubs that cannot be built
     directly, are fused. Both run in ``workers`` processes, in a fixed order
