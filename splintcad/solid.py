@@ -19,8 +19,8 @@ sphere; the union of all of them is the splint. Routes:
     tree's 47 s (1.9-2.2x a manifold3d union of the same bars), on the draft
     itself 8.8-9.5 s (4.3-4.5x) against 47 s, and on our faithful-optimised
     wrist lattice 5.7-6.0 s (2.9-3.1x), where all three tree attempts broke
-    (7 to 14 solids). Should the directly built hubs fail the final checks, every hub
-    is fused instead.
+    (7 to 14 solids). Should the directly built hubs fail the final checks,
+    every hub is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
     leaves (``leaf_size`` primitives), each leaf fused in a worker process,
     the results fused pairwise up the tree, each level's merges again spread
