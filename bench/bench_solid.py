@@ -83,7 +83,15 @@ def main() -> None:
                 continue
             print(f"{name:>15} {len(lattice.edges):>6} {len(bars.edges):>5} {m:>6} {occt:>8.1f} {man:>10.2f} "
                   f"{occt / man:>6.1f} {100 * (r.volume_mm3 / mesh.volume - 1):>10.3f} {r.solids:>6} "
-                  f"{r.valid}  [{r.method}; runs {runs}]", flush=True)
+                  f"{r.valid}  [{r.method}; runs {runs}{_route(r.route)}]", flush=True)
+
+
+def _route(route: dict) -> str:
+    """The hubs route's counts (where its time goes: hubs in clusters are fused), empty for the tree."""
+    if "clusters" not in route:
+        return ""
+    return (f"; one-node hubs built directly {route['direct_hubs']}, nodes in clusters {route['cluster_nodes']}, "
+            f"largest cluster {route['largest_cluster']}")
 
 
 if __name__ == "__main__":

@@ -506,8 +506,9 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
     order = np.argsort(label, kind="stable")
     clusters = list(np.split(order, np.cumsum(np.bincount(label))[:-1]))
     single = np.array([len(c) == 1 and direct for c in clusters])
-    timing = {"clusters": len(clusters), "largest_cluster": int(np.bincount(label).max()),
-              "plan_s": round(time.perf_counter() - t, 2)}
+    sizes = np.bincount(label)
+    timing = {"clusters": len(clusters), "cluster_nodes": int(sizes[sizes > 1].sum()),
+              "largest_cluster": int(sizes.max()), "plan_s": round(time.perf_counter() - t, 2)}
     pool = _solid.worker_pool(bars, workers)
 
     def run(fn, jobs):

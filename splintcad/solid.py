@@ -639,7 +639,8 @@ class SolidResult:
         method: how it was built, e.g. ``"bisection-tree leaf=8 workers=2"``.
         attempts: the failed attempts before the one that worked, with their errors.
         route: the route's own counts and times, e.g. for the hubs ``clusters``,
-            ``direct_hubs`` (built without a boolean), ``hubs_s``, ``sew_s``.
+            ``cluster_nodes`` (nodes whose hubs are fused with others'),
+            ``direct_hubs`` (one-node hubs built without a boolean), ``hubs_s``, ``sew_s``.
     """
 
     part: object
