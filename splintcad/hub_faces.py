@@ -474,7 +474,8 @@ def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
 
 def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.ndarray, seam: np.ndarray,
               sign: np.ndarray, v_cut: np.ndarray,
-              origin: np.ndarray | None = None) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
+              origin: np.ndarray | None = None,
+              tilt: np.ndarray | None = None) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
     """The faces of one node hub, built directly; raises :class:`NotDirect` where that is not possible.
 
     Args:
@@ -496,7 +497,8 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     """
     centre = np.asarray(centre, float)
     origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
-    hub = _Hub(centre, float(node_radius), float(bar_radius), d, seam, sign, v_cut, origin)
+    tilt = np.zeros((len(d), 2)) if tilt is None else np.asarray(tilt, float)
+    hub = _Hub(centre, float(node_radius), float(bar_radius), d, seam, sign, v_cut, origin, tilt)
     bottoms, arcs = hub.envelope_edges()
     faces, cuts = hub.bar_faces(bottoms)
     return faces + hub.sphere_faces(arcs), cuts
@@ -505,7 +507,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
 class _Hub:
     """One hub's geometry (numpy) and its shared vertices and edges (OCCT), built in steps."""
 
-    def __init__(self, c, big_r, r, d, seam, sign, v_cut, origin):
+    def __init__(self, c, big_r, r, d, seam, sign, v_cut, origin, tilt):
         if not r < big_r:
             raise NotDirect("the node sphere is not larger than its bars")
         self.c, self.big_r, self.r, self.d, self.seam, self.sign, self.v_cut = c, big_r, r, d, seam, sign, v_cut
@@ -513,7 +515,9 @@ class _Hub:
         self.a = sign[:, None] * d  # outward directions
         self.y = np.cross(d, seam)
         self.h = float(np.sqrt(big_r ** 2 - r ** 2))
-        if np.any(sign * v_cut <= self.h):
+        self.tilt = tilt
+        # A cut plane (through the axis at v_cut, tilted by alpha) is |v_cut| cos(alpha) from the centre.
+        if np.any(sign * v_cut * r / np.sqrt(r ** 2 + (tilt ** 2).sum(axis=1)) <= big_r):
             raise NotDirect("a cut lies inside the node sphere")
         self.cb, self.ub = _bumps(self.a, seam, self.y, r)
         (z, x), self.clear = _sphere_frame(self.a, self.h / big_r)
@@ -523,7 +527,8 @@ class _Hub:
         self.hb = _HubBuilder()
         extra, self.seam_breaks = self._breaks()
         self.pieces = [_pieces(self.h, self.cb[k], self.ub[k], np.array(extra[k])) for k in range(self.m)]
-        if any(self.envelope(k, np.linspace(0, _TWO_PI, 64)).max() >= sign[k] * v_cut[k] for k in range(self.m)):
+        u = np.linspace(0, _TWO_PI, 64)
+        if any((self.envelope(k, u) >= sign[k] * self.cut_at(k, u)).any() for k in range(self.m)):
             raise NotDirect("a cut disk is not clear of the other bars")
         self._vertices()
 
@@ -531,6 +536,10 @@ class _Hub:
         """Points of bar k's cylinder at angles u and outward distances w."""
         return self.c + w[:, None] * self.a[k] + self.r * (np.cos(u)[:, None] * self.seam[k]
                                                            + np.sin(u)[:, None] * self.y[k])
+
+    def cut_at(self, k: int, u: np.ndarray) -> np.ndarray:
+        """Where bar k's cut meets its cylinder at angles u: mm along d from the centre."""
+        return self.v_cut[k] + self.tilt[k, 0] * np.cos(u) + self.tilt[k, 1] * np.sin(u)
 
     def envelope(self, k: int, u) -> np.ndarray:
         return _envelope_value(np.atleast_1d(u), self.h, self.cb[k], self.ub[k]).max(axis=1)
@@ -644,17 +653,35 @@ class _Hub:
         self.hb.pcurve(e, pc_j, self.surfaces[j])
         return e
 
+    def _cut_edge(self, k: int) -> tuple[TopoDS_Edge, int]:
+        """Bar k's cut edge and its vertex (at u = 0): a circle with an exact line pcurve, or, tilted by
+        (s, t), the ellipse where the plane meets the cylinder, its parameter u - phi (phi the tilt's
+        azimuth), pcurve fitted."""
+        hb, d, seam, y, r, surf = self.hb, self.d[k], self.seam[k], self.y[k], self.r, self.surfaces[k]
+        (s, t), centre = self.tilt[k], self.c + float(self.v_cut[k]) * d
+        if s == 0.0 and t == 0.0:
+            curve = _Curve(centre, r * seam, r * y)
+            vc = hb.vertex(curve(np.zeros(1))[0])
+            e = hb.edge(curve.geom, 0.0, _TWO_PI, vc, vc)
+            hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, float(self.v_cut[k]) - self.v0[k]), gp_Dir2d(1.0, 0.0)), surf)
+            return e, vc
+        phi, rho = float(np.arctan2(t, s)), float(np.hypot(s, t))
+        along = np.cos(phi) * seam + np.sin(phi) * y  # points at angle u = phi + tau: c + cos tau p + sin tau q
+        curve = _Curve(centre, r * along + rho * d, r * (-np.sin(phi) * seam + np.cos(phi) * y))
+        tau0 = float(np.mod(-phi, _TWO_PI))  # u = 0
+        vc = hb.vertex(curve(np.array([tau0]))[0])
+        e = hb.edge(curve.geom, tau0, tau0 + _TWO_PI, vc, vc)
+        hb.pcurve(e, _fit(curve, tau0, tau0 + _TWO_PI, surf, -1e-9)[0], surf)
+        return e, vc
+
     def bar_faces(self, bottoms) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
-        """Each bar's face, the annulus between its envelope and its cut circle (seam edge at u = 0)."""
+        """Each bar's face, the annulus between its envelope and its cut (seam edge at u = 0)."""
         hb, faces, cuts = self.hb, [], []
         for k in range(self.m):
-            d, seam, y, r, surf = self.d[k], self.seam[k], self.y[k], self.r, self.surfaces[k]
+            d, seam, r, surf = self.d[k], self.seam[k], self.r, self.surfaces[k]
             v_env = self.sign[k] * float(self.envelope(k, 0.0)[0])
-            v_top = float(self.v_cut[k])
-            cut_curve = _Curve(self.c + v_top * d, r * seam, r * y)
-            vc = hb.vertex(cut_curve(np.zeros(1))[0])
-            cut = hb.edge(cut_curve.geom, 0.0, _TWO_PI, vc, vc)
-            hb.pcurve(cut, Geom2d_Line(gp_Pnt2d(0.0, v_top - self.v0[k]), gp_Dir2d(1.0, 0.0)), surf)
+            v_top = float(self.cut_at(k, np.zeros(1))[0])  # the cut at u = 0, where the seam edge meets it
+            cut, vc = self._cut_edge(k)
             ve = self.vertex_at(k, 0.0)
             lo, hi = (ve, vc) if v_env < v_top else (vc, ve)
             line = Geom_Line(gp_Lin(_pnt(self.c + r * seam), _dir(d)))

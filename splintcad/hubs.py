@@ -62,10 +62,11 @@ from OCP.BRepBuilderAPI import (BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSoli
 from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
 from OCP.BRepLib import BRepLib
 from OCP.BRepPrim import BRepPrim_Cylinder
-from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
-from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Plane
-from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
-from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Common
+from OCP.BRepPrimAPI import BRepPrimAPI_MakeHalfSpace, BRepPrimAPI_MakeSphere
+from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Plane
+from OCP.gp import gp_Ax2, gp_Dir, gp_Pln, gp_Pnt
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_WIRE
 from OCP.TopoDS import TopoDS_Compound, TopoDS_Shape, TopoDS_Shell
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -73,7 +74,7 @@ from scipy.spatial import cKDTree
 
 from . import solid as _solid
 from .errors import StageError
-from .hub_faces import NotDirect, hub_faces
+from .hub_faces import NotDirect, _bumps, _envelope_value, hub_faces
 
 CLEARANCE_MM = 0.05
 """Halves of different clusters must stay this far apart (beyond their radii)."""
@@ -146,7 +147,85 @@ def plan_cuts(bars: _solid.BarSet, clearance_mm: float = CLEARANCE_MM) -> np.nda
     return np.where(lo < hi, cut, np.nan)
 
 
-def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
+MAX_TILT = 1.0
+"""Steepest tilted cut (tangent of its angle from perpendicular to the bar): 45 degrees."""
+
+_TILT_ANGLES = np.linspace(0.0, 2.0 * np.pi, 180, endpoint=False)
+
+
+def bar_envelope(bars: _solid.BarSet, k: int, node: int, u: np.ndarray, frames=None) -> np.ndarray:
+    """How far (mm from ``node`` along bar k) its sphere and other bars reach on bar k's cylinder at
+    angles u (from the bar's seam), as :mod:`splintcad.hub_faces` builds it; raises NotDirect where
+    hub_faces cannot build the node (bars of different radii, parallel bars). ``frames``: the
+    bars' (directions, seams), if already at hand."""
+    d, seam = _frames(bars)[:2] if frames is None else frames
+    ks = np.nonzero((bars.edges == node).any(axis=1))[0]
+    if np.ptp(bars.bar_radius[ks]) > 0:
+        raise NotDirect("the node's bars differ in radius")
+    sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
+    r, big_r = float(bars.bar_radius[k]), float(bars.node_radius[node])
+    c, uj = _bumps(sign[:, None] * d[ks], seam[ks], np.cross(d[ks], seam[ks]), r)
+    row = int(np.nonzero(ks == k)[0][0])
+    return _envelope_value(u, np.sqrt(max(big_r ** 2 - r ** 2, 0.0)), c[row], uj[row]).max(axis=1)
+
+
+def _best_tilt(lo: np.ndarray, hi: np.ndarray, bound: float, r: float, length: float, near: float,
+               far: float) -> tuple[float, float, float, float]:
+    """The plane w(u) = v + s cos u + t sin u (|s|, |t| <= bound) between lo(u) and hi(u) with the
+    largest least gap m, by a grid over (s, t) refined twice: (v, s, t, m).
+
+    Its disk must also stay clear of the node spheres, which reach past the
+    envelopes inside the bar: a plane through the axis at v, tilted by alpha
+    (tan alpha = |(s, t)| / r), is v cos(alpha) from the first node and
+    (length - v) cos(alpha) from the second, which must be at least ``near``
+    and ``far``."""
+    cos, sin = np.cos(_TILT_ANGLES), np.sin(_TILT_ANGLES)
+    centre, step = np.zeros(2), bound
+    for _ in range(3):
+        g = np.linspace(-1.0, 1.0, 15) * step
+        st = (centre + np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)).clip(-bound, bound)
+        w = st[:, :1] * cos + st[:, 1:] * sin  # (grid, angles)
+        secant = np.sqrt(1.0 + (st ** 2).sum(axis=1) / r ** 2)  # 1 / cos(alpha)
+        floor = np.maximum((lo - w).max(axis=1), near * secant)
+        ceiling = np.minimum((hi - w).min(axis=1), length - far * secant)
+        best = int(np.argmax(ceiling - floor))
+        centre, step = st[best], step / 7.0
+    return 0.5 * (floor[best] + ceiling[best]), st[best, 0], st[best, 1], 0.5 * (ceiling[best] - floor[best])
+
+
+def plan_tilted_cuts(bars: _solid.BarSet, cut: np.ndarray,
+                     clearance_mm: float = CLEARANCE_MM) -> tuple[np.ndarray, np.ndarray]:
+    """Tilted planes for the bars :func:`plan_cuts` could not cut (NaN): ``cut`` with those filled in,
+    and (k, 2) tilts (s, t), zero for a perpendicular cut.
+
+    Bar k's cut then meets its cylinder at w(u) = cut + s cos u + t sin u (mm
+    from its first node, at angle u from its seam), an ellipse. Often a short
+    bar's two envelopes rise on different sides, so a tilted plane clears both
+    where no perpendicular one does, and the two nodes need not be fused
+    together. The plane keeps the largest least gap to both envelopes (plus
+    ``clearance_mm``) at 180 angles (:func:`_best_tilt`); between them a bump
+    of height c rises by at most c (pi/180)^2 / 2, 0.0015 mm for c = 10 mm.
+    Its tilt is at most ``MAX_TILT`` (|s|, |t| <= r MAX_TILT / sqrt 2).
+    """
+    cut, tilt = cut.copy(), np.zeros((len(cut), 2))
+    d, seam, length = _frames(bars)
+    for k in np.nonzero(np.isnan(cut))[0].tolist():
+        i, j = bars.edges[k]
+        try:
+            lo = bar_envelope(bars, k, i, _TILT_ANGLES, (d, seam)) + clearance_mm
+            hi = length[k] - bar_envelope(bars, k, j, _TILT_ANGLES, (d, seam)) - clearance_mm
+        except NotDirect:
+            continue
+        r = float(bars.bar_radius[k])
+        v, s, t, margin = _best_tilt(lo, hi, r * MAX_TILT / np.sqrt(2.0), r, float(length[k]),
+                                     float(bars.node_radius[i]) + clearance_mm, float(bars.node_radius[j]) + clearance_mm)
+        if margin > 0:
+            cut[k], tilt[k] = v, (s, t)
+    return cut, tilt
+
+
+def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CLEARANCE_MM,
+                  tilt: np.ndarray | None = None) -> np.ndarray:
     """(n,) cluster label of every node: nodes whose pieces may touch share a label.
 
     A bar without a clear cut joins its two nodes. Then the pieces (a bar's part
@@ -155,7 +234,9 @@ def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CL
     different nodes closer than ``r_a + r_b + clearance + s`` join their owners
     (capsules contain the cylinders and the sampling error is at most ``s``,
     so no contact is missed). Pairs of bars sharing a node, and a sphere with
-    its own bars, are exempt: :func:`plan_cuts` keeps those apart exactly.
+    its own bars, are exempt: :func:`plan_cuts` keeps those apart exactly. A
+    piece cut by a tilted plane (``tilt``, :func:`plan_tilted_cuts`) is taken
+    to reach as far as its cut ellipse does.
     """
     e, n = bars.edges, len(bars.nodes)
     t0, t1 = _solid.bar_trims(bars)
@@ -165,9 +246,9 @@ def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CL
     c = np.where(whole, 0.5 * length, cut)
     s = 0.25 * float(bars.bar_radius.min())
     # Piece h of bar k: h = 2k (at node e[k,0]) from p + t0 d to the cut, h = 2k + 1 from the cut to q - t1 d.
-    at_cut = p + c[:, None] * d
-    a = np.stack([p + t0[:, None] * d, at_cut], axis=1).reshape(-1, 3)
-    b = np.stack([at_cut, q - t1[:, None] * d], axis=1).reshape(-1, 3)
+    rho = np.zeros(len(e)) if tilt is None else np.hypot(tilt[:, 0], tilt[:, 1])
+    a = np.stack([p + t0[:, None] * d, p + (c - rho)[:, None] * d], axis=1).reshape(-1, 3)
+    b = np.stack([p + (c + rho)[:, None] * d, q - t1[:, None] * d], axis=1).reshape(-1, 3)
     counts = np.maximum(2, np.ceil(np.linalg.norm(b - a, axis=1) / s).astype(int) + 1)
     piece = np.repeat(np.arange(len(a)), counts)
     first = np.repeat(np.cumsum(counts) - counts, counts)
@@ -214,17 +295,39 @@ def _cylinder(centre: np.ndarray, direction: np.ndarray, seam: np.ndarray, radiu
     return BRepBuilderAPI_MakeSolid(prim.Shell()).Solid()
 
 
-def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool, solid: bool = True):
-    """Bar k, whole or its piece at ``node`` (up to its cut): as an OCCT solid cylinder (None unless
-    ``solid``) and as a segment (start, end) for the mesh check."""
+def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool, solid: bool = True,
+           tilt: np.ndarray | None = None):
+    """Bar k, whole or its piece at ``node`` (up to its cut, tilted by ``tilt[k]`` if given): as an
+    OCCT solid (None unless ``solid``) and as a segment (start, end) for the mesh check.
+
+    A tilted cut through the axis at ``cut`` leaves the piece the volume of a
+    perpendicular one there, and nothing else is near it, so the check's
+    segment stops at ``cut`` either way."""
     g = _geometry(bars)
     i, j = bars.edges[k]
     d, seam, length, t0, t1 = g["d"][k], g["seam"][k], g["length"][k], g["t0"][k], g["t1"][k]
+    s, t = (0.0, 0.0) if whole or tilt is None else tilt[k]
+    rho = float(np.hypot(s, t))
     if whole or node == i:  # located at its first node
         c, v0, v1 = bars.nodes[i], t0, length - t1 if whole else cut[k]
+        ext = (0.0, rho)
     else:  # the piece at j: same axis direction and seam as the piece at i
         c, v0, v1 = bars.nodes[j], cut[k] - length, -t1
-    return (_cylinder(c, d, seam, bars.bar_radius[k], v0, v1) if solid else None), (c + v0 * d, c + v1 * d)
+        ext = (rho, 0.0)
+    shape = None
+    if solid:
+        shape = _cylinder(c, d, seam, bars.bar_radius[k], v0 - ext[0], v1 + ext[1])
+        if rho > 0:  # cut by the tilted plane, keeping the node's side
+            r = float(bars.bar_radius[k])
+            normal = r * d - s * seam - t * np.cross(d, seam)
+            plane = BRepBuilderAPI_MakeFace(gp_Pln(gp_Pnt(*(bars.nodes[i] + cut[k] * d).tolist()),
+                                                   gp_Dir(*normal.tolist()))).Face()
+            half = BRepPrimAPI_MakeHalfSpace(plane, gp_Pnt(*bars.nodes[node].tolist())).Solid()
+            op = BRepAlgoAPI_Common(shape, half)
+            if not op.IsDone() or len(_solid.solids_of(op.Shape())) != 1:
+                raise StageError(f"cutting bar {k} by its tilted plane failed")
+            shape = _solid.solids_of(op.Shape())[0]
+    return shape, (c + v0 * d, c + v1 * d)
 
 
 def _sphere(bars: _solid.BarSet, node: int) -> TopoDS_Shape:
@@ -233,7 +336,8 @@ def _sphere(bars: _solid.BarSet, node: int) -> TopoDS_Shape:
                                          gp_Dir(*f[1].tolist())), float(bars.node_radius[node])).Shape()
 
 
-def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray, solids: bool = True):
+def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray, solids: bool = True,
+                   tilt: np.ndarray | None = None):
     """OCCT primitives of a cluster (only if ``solids``), the same primitives as segments for the mesh
     check, and the cut-bar count."""
     e = bars.edges
@@ -244,7 +348,7 @@ def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray, soli
     for k in at.tolist():
         i, j = e[k]
         shape, (a, b) = _piece(bars, k, i if inside[i] else j, cut, whole=bool(inside[i] and inside[j]),
-                               solid=solids)
+                               solid=solids, tilt=tilt)
         shapes.append(shape)
         seg_a.append(a), seg_b.append(b)
     shapes += [_sphere(bars, v) for v in nodes.tolist()] if solids else []
@@ -280,10 +384,11 @@ def _owners(bars: _solid.BarSet, nodes: np.ndarray) -> np.ndarray:
     return owner
 
 
-def _hub_bars(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray):
+def _hub_bars(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray,
+              tilt: np.ndarray | None = None):
     """The bars of ``node``'s hub (its cut bars and the whole bars it carries): indices, sign (+1 where
-    the bar points away from the node), where each ends along its axis from the node (mm), and where
-    its cylinder surface is located (the far node for a whole bar)."""
+    the bar points away from the node), where each ends along its axis from the node (mm), where
+    its cylinder surface is located (the far node for a whole bar), and its cut's tilt (s, t)."""
     g, e = _geometry(bars), bars.edges
     ks = np.nonzero((e == node).any(axis=1))[0]
     ks = ks[(owner[ks] == CUT) | (owner[ks] == node)]
@@ -294,16 +399,20 @@ def _hub_bars(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray
                      np.where(sign > 0, cut[ks], cut[ks] - length))
     far = np.where(sign > 0, e[ks, 1], e[ks, 0])
     origin = np.where(whole[:, None], bars.nodes[far], bars.nodes[node])
-    return ks, sign, v_cut, origin
+    tilts = np.zeros((len(ks), 2)) if tilt is None else np.where(whole[:, None], 0.0, tilt[ks])
+    return ks, sign, v_cut, origin, tilts
 
 
-def _hub_primitives(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray) -> list:
+def _hub_primitives(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray,
+                    tilt: np.ndarray | None = None) -> list:
     """The hub of ``node`` as OCCT primitives (its sphere and bar cylinders), for a fuse."""
     ks = _hub_bars(bars, node, cut, owner)[0]
-    return [_sphere(bars, node)] + [_piece(bars, k, node, cut, whole=owner[k] == node)[0] for k in ks.tolist()]
+    return [_sphere(bars, node)] + [_piece(bars, k, node, cut, whole=owner[k] == node, tilt=tilt)[0]
+                                    for k in ks.tolist()]
 
 
-def _cluster_solids(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray) -> tuple[list, int]:
+def _cluster_solids(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
+                    tilt: np.ndarray | None = None) -> tuple[list, int]:
     """Solids whose union is the cluster, for one fuse: every node's hub built directly and closed
     with its cut disks (or as primitives where that is refused), and the loose bars' cylinders.
     Returns them and the number of directly built hubs."""
@@ -311,10 +420,10 @@ def _cluster_solids(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray) -> 
     shapes, direct = [], 0
     for v in nodes.tolist():
         try:
-            shapes.append(_hub_solid(*_direct_hub(bars, v, cut, owner)))
+            shapes.append(_hub_solid(*_direct_hub(bars, v, cut, owner, tilt)))
             direct += 1
         except NotDirect:
-            shapes += _hub_primitives(bars, v, cut, owner)
+            shapes += _hub_primitives(bars, v, cut, owner, tilt)
     shapes += [_piece(bars, k, -1, cut, whole=True)[0] for k in np.nonzero(owner == LOOSE)[0].tolist()]
     return shapes, direct
 
@@ -333,20 +442,31 @@ def _hub_solid(faces: list, cuts: list, sign: np.ndarray) -> TopoDS_Shape:
 
 
 def _is_disk(face) -> bool:
-    """A planar face bounded by one full circle (a cut disk left whole)."""
-    if BRepAdaptor_Surface(face).GetType() != GeomAbs_Plane:
+    """A planar face bounded by one wire of arcs of one circle or ellipse (a cut disk left whole,
+    perpendicular or tilted; a fuse may split a tilted one's ellipse in two)."""
+    if BRepAdaptor_Surface(face).GetType() != GeomAbs_Plane or len(_solid.subshapes(face, TopAbs_WIRE)) != 1:
         return False
-    edges = _solid.subshapes(face, TopAbs_EDGE)
-    return len(edges) == 1 and BRepAdaptor_Curve(edges[0]).GetType() == GeomAbs_Circle
+    conics = []
+    for e in _solid.subshapes(face, TopAbs_EDGE):
+        curve = BRepAdaptor_Curve(e)
+        if curve.GetType() == GeomAbs_Circle:
+            c, radii = curve.Circle().Location(), (curve.Circle().Radius(),) * 2
+        elif curve.GetType() == GeomAbs_Ellipse:
+            c, radii = curve.Ellipse().Location(), (curve.Ellipse().MajorRadius(), curve.Ellipse().MinorRadius())
+        else:
+            return False
+        conics.append((c.X(), c.Y(), c.Z()) + radii)
+    return bool(conics) and bool(np.ptp(np.array(conics), axis=0).max() < 1e-7)
 
 
-def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float, float, int, float]:
-    """Worker: fuse one cluster (its nodes, every bar's cut, whether to fuse it from direct hubs) and
-    check it; return (BRep text, volume mm^3, mesh-union volume mm^3, directly built hubs in it, the
+def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float]:
+    """Worker: fuse one cluster (its nodes, every bar's cut, whether to fuse it from direct hubs, and
+    optionally every bar's cut tilt) and check it; return (BRep text, volume mm^3, mesh-union volume mm^3, directly built hubs in it, the
     volume mm^3 its faces other than the cut disks add to the sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
-    nodes, cuts, direct = job
+    nodes, cuts, direct, *rest = job
+    tilt = rest[0] if rest else None
     (a, b, r), cut = _cluster_parts(bars, nodes, cuts, solids=False)[1:]
     mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes], _solid.CHECK_SEGMENTS)
     mv, pieces = mesh.volume(), len(mesh.decompose())
@@ -363,16 +483,16 @@ def run_cluster(job: tuple[np.ndarray, np.ndarray, bool]) -> tuple[bytes, float,
         return None, vol, planar
 
     def from_hubs() -> tuple[TopoDS_Shape, int]:
-        solids, n = _cluster_solids(bars, nodes, cuts)
+        solids, n = _cluster_solids(bars, nodes, cuts, tilt)
         if not n:
             raise NotDirect("no hub of the cluster can be built directly")
         return _solid._fuse(solids), n
 
     def batched() -> tuple[TopoDS_Shape, int]:
-        return _solid._fuse(_cluster_parts(bars, nodes, cuts)[0]), 0
+        return _solid._fuse(_cluster_parts(bars, nodes, cuts, tilt=tilt)[0]), 0
 
     def one_by_one() -> tuple[TopoDS_Shape, int]:
-        shapes = _cluster_parts(bars, nodes, cuts)[0]
+        shapes = _cluster_parts(bars, nodes, cuts, tilt=tilt)[0]
         shape = shapes[0]
         for nxt in shapes[1:]:
             shape = _solid._fuse([shape, nxt])
@@ -446,35 +566,37 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> TopoDS_Shape:
     return comp
 
 
-def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray,
-                owner: np.ndarray | None = None) -> tuple[list, list, np.ndarray]:
-    """The faces, cut-circle edges and bar signs of ``node``'s hub built without a boolean
-    (:func:`splintcad.hub_faces.hub_faces`); ``owner`` as :func:`_owners` gives it (default: every bar cut)."""
+def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray | None = None,
+                tilt: np.ndarray | None = None) -> tuple[list, list, np.ndarray]:
+    """The faces, cut edges and bar signs of ``node``'s hub built without a boolean
+    (:func:`splintcad.hub_faces.hub_faces`); ``owner`` as :func:`_owners` gives it (default: every bar
+    cut), ``tilt`` as :func:`plan_tilted_cuts` gives it (default: none)."""
     g = _geometry(bars)
     owner = np.full(len(bars.edges), CUT) if owner is None else owner
-    ks, sign, v_cut, origin = _hub_bars(bars, node, cut, owner)
+    ks, sign, v_cut, origin, tilts = _hub_bars(bars, node, cut, owner, tilt)
     if not len(ks):
         raise NotDirect("the node's hub has no bars")
     if np.ptp(bars.bar_radius[ks]) > 0:
         raise NotDirect("the node's bars differ in radius")
     faces, cuts = hub_faces(bars.nodes[node], float(bars.node_radius[node]), float(bars.bar_radius[ks[0]]),
-                            g["d"][ks], g["seam"][ks], sign, v_cut, origin)
+                            g["d"][ks], g["seam"][ks], sign, v_cut, origin, tilts)
     return faces, cuts, sign
 
 
-def run_direct(job: tuple[np.ndarray, np.ndarray]) -> tuple[bytes, list[int], float]:
-    """Worker: build one-node hubs directly (their nodes, every bar's cut); return (BRep text of a
+def run_direct(job: tuple) -> tuple[bytes, list[int], float]:
+    """Worker: build one-node hubs directly (their nodes, every bar's cut and optionally its tilt); return (BRep text of a
     compound of their faces, the nodes that cannot be built directly and must be fused, the volume
     mm^3 the faces add to the sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
-    nodes, cut = job
+    nodes, cut, *rest = job
+    tilt = rest[0] if rest else None
     comp, builder = TopoDS_Compound(), BRep_Builder()
     builder.MakeCompound(comp)
     refused = []
     for node in nodes.tolist():
         try:
-            for f in _direct_hub(bars, node, cut)[0]:
+            for f in _direct_hub(bars, node, cut, tilt=tilt)[0]:
                 builder.Add(comp, f)
         except NotDirect:
             refused.append(node)
@@ -501,13 +623,14 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
     import time
 
     t = time.perf_counter()
-    cut = plan_cuts(bars)
-    label = plan_clusters(bars, cut)
+    cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
+    label = plan_clusters(bars, cut, tilt=tilt)
     order = np.argsort(label, kind="stable")
     clusters = list(np.split(order, np.cumsum(np.bincount(label))[:-1]))
     single = np.array([len(c) == 1 and direct for c in clusters])
     sizes = np.bincount(label)
     timing = {"clusters": len(clusters), "cluster_nodes": int(sizes[sizes > 1].sum()),
+              "tilted_cuts": int((tilt != 0).any(axis=1).sum()),
               "largest_cluster": int(sizes.max()), "plan_s": round(time.perf_counter() - t, 2)}
     pool = _solid.worker_pool(bars, workers)
 
@@ -519,13 +642,13 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
         mesh_future = None if pool is None else pool.submit(_solid.mesh_union_volume)
         # Largest clusters first, so a big one does not finish last alone (a fixed order: deterministic).
         fused = sorted(np.nonzero(~single)[0].tolist(), key=lambda c: -len(clusters[c]))
-        fused_done = run(run_cluster, [(clusters[c], cut, direct) for c in fused])
+        fused_done = run(run_cluster, [(clusters[c], cut, direct, tilt) for c in fused])
         nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)
         batches = [nodes[i:i + DIRECT_BATCH] for i in range(0, len(nodes), DIRECT_BATCH)]
-        direct_done = list(run(run_direct, [(b, cut) for b in batches]))
+        direct_done = list(run(run_direct, [(b, cut, tilt) for b in batches]))
         refused = [n for _, r, _ in direct_done for n in r]
         timing["direct_hubs"] = len(nodes) - len(refused)
-        parts = list(fused_done) + list(run(run_cluster, [(np.array([n]), cut, False) for n in refused]))
+        parts = list(fused_done) + list(run(run_cluster, [(np.array([n]), cut, False, tilt) for n in refused]))
         timing["cluster_direct_hubs"] = sum(p[3] for p in parts)
         mesh = _solid.mesh_union_volume() if mesh_future is None else mesh_future.result()
         timing["hubs_s"] = round(time.perf_counter() - t, 2)

@@ -79,7 +79,7 @@ from OCP.BRepPrimAPI import BRepPrimAPI_MakeCylinder, BRepPrimAPI_MakeSphere
 from OCP.BRepTools import BRepTools
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
 from OCP.GProp import GProp_GProps
-from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID, TopAbs_WIRE
 from OCP.TopExp import TopExp_Explorer
 from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
@@ -429,11 +429,11 @@ def _from_brep(data: bytes) -> TopoDS_Shape:
 
 
 _DOWNCAST = {TopAbs_SOLID: TopoDS.Solid_s, TopAbs_SHELL: TopoDS.Shell_s, TopAbs_FACE: TopoDS.Face_s,
-             TopAbs_EDGE: TopoDS.Edge_s}
+             TopAbs_WIRE: TopoDS.Wire_s, TopAbs_EDGE: TopoDS.Edge_s}
 
 
 def subshapes(shape: TopoDS_Shape, kind) -> list:
-    """The sub-shapes of one kind (``TopAbs_SOLID``, ``_SHELL``, ``_FACE`` or ``_EDGE``),
+    """The sub-shapes of one kind (``TopAbs_SOLID``, ``_SHELL``, ``_FACE``, ``_WIRE`` or ``_EDGE``),
     downcast, in OCCT's (deterministic) traversal order."""
     cast = _DOWNCAST[kind]
     ex, out = TopExp_Explorer(shape, kind), []

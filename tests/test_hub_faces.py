@@ -156,3 +156,41 @@ def test_a_cluster_half_a_percent_off_the_mesh_union_is_refused(tight, monkeypat
     monkeypatch.setattr(solid, "mesh_of_segments", lambda *a: real(*a).scale([1.005 ** (1 / 3)] * 3))
     with pytest.raises(StageError, match="volume"):
         hubs.run_cluster((nodes, cut, True))
+
+
+def _z_bars(length: float = 9.0):
+    """Two nodes A, B ``length`` mm apart on x. At A a bar leaves at 45 deg towards +y, at B one at 45 deg
+    towards -y (a Z), and each has two bars going back (135 deg from AB, above and below). The Z's bars
+    bump 4.9 mm along AB from their nodes, on opposite sides, so at 9 mm no perpendicular disk on AB
+    clears both (it would need 2 x 4.9 mm plus clearance), but a tilted one does."""
+    r, big_r, arm = 2.0, 2.5, 15.0
+    a, b = np.zeros(3), np.array([length, 0.0, 0.0])
+    c45 = np.cos(np.radians(45.0))
+    out = [np.array([c45, c45, 0.0]), np.array([-c45, 0.0, c45]), np.array([-c45, 0.0, -c45])]
+    nodes = np.vstack([a, b] + [a + arm * o for o in out] + [b - arm * o for o in out])
+    edges = np.array([[0, 1], [0, 2], [0, 3], [0, 4], [1, 5], [1, 6], [1, 7]])
+    n = len(nodes)
+    return solid.BarSet(nodes, edges, np.full(len(edges), r), np.full(n, big_r), tuple((i,) for i in range(n)))
+
+
+def test_a_bar_without_a_clear_disk_is_cut_by_a_tilted_plane():
+    """The Z's middle bar has no clear perpendicular cut; a tilted plane clears both envelopes, so
+    no cluster is needed: both hubs are built directly, each (closed by its tilted cut face) the
+    volume of the OCCT fuse of its primitives (the bar piece cut by a half-space), and the whole
+    Z is one valid solid."""
+    bars = _z_bars()
+    cut = hubs.plan_cuts(bars)
+    assert np.isnan(cut[0]) and not np.isnan(cut[1:]).any()
+    cut, tilt = hubs.plan_tilted_cuts(bars, cut)
+    assert not np.isnan(cut).any() and np.hypot(*tilt[0]) > 0 and (tilt[1:] == 0).all()
+    assert len(set(hubs.plan_clusters(bars, cut, tilt=tilt).tolist())) == len(bars.nodes)  # no cluster
+    solid._init_worker(bars)
+    for node in range(len(bars.nodes)):
+        body = hubs._hub_solid(*hubs._direct_hub(bars, node, cut, tilt=tilt))
+        fused_vol = hubs.run_cluster((np.array([node]), cut, False, tilt))[1]
+        assert solid.is_valid(body), node
+        assert solid.volume_and_centre(body)[0] == pytest.approx(fused_vol, rel=1e-6), node
+    res = build_solid(bars, method="hubs", workers=1)
+    assert res.valid and res.solids == 1 and not res.attempts
+    assert res.route["tilted_cuts"] == 1 and res.route["cluster_nodes"] == 0
+    assert abs(res.volume_error) < solid.VOLUME_TOLERANCE

@@ -188,8 +188,9 @@ def test_unknown_method_is_refused():
         build_solid(cylinder_patch(3, 2), method="magic")
 
 
-def _disk_clearance(bars, cut):
-    """Per cut bar: smallest gap (mm) between its cut disk and the other bars / spheres at its two nodes."""
+def _disk_clearance(bars, cut, tilt=None):
+    """Per cut bar: smallest gap (mm) between its cut disk (tilted by ``tilt``: its rim at angle u
+    is s cos u + t sin u further along the bar) and the other bars / spheres at its two nodes."""
     from splintcad.hubs import _frames
 
     d, seam, length = _frames(bars)
@@ -199,7 +200,9 @@ def _disk_clearance(bars, cut):
         i, j = bars.edges[k]
         centre = bars.nodes[i] + cut[k] * d[k]
         other = np.cross(d[k], seam[k])
-        rim = centre + bars.bar_radius[k] * (np.cos(ang)[:, None] * seam[k] + np.sin(ang)[:, None] * other)
+        rise = 0.0 if tilt is None else tilt[k, 0] * np.cos(ang) + tilt[k, 1] * np.sin(ang)
+        rim = centre + bars.bar_radius[k] * (np.cos(ang)[:, None] * seam[k] + np.sin(ang)[:, None] * other) \
+            + np.multiply.outer(rise, d[k])
         disk = np.vstack([centre, rim, 0.5 * (centre + rim)])
         gap = np.inf
         for v in (i, j):
@@ -226,6 +229,36 @@ def test_cut_disks_are_clear_of_their_neighbours():
         assert _disk_clearance(bars, cut).min() > 0.5 * CLEARANCE_MM
 
 
+def _jittered_patch(seed: int = 4, spacing: float = 9.0) -> Lattice:
+    """A 9 mm patch with its nodes moved at random (sd 1.35 mm): short, skewed bars."""
+    base = cylinder_patch(5, 4, spacing=spacing, radius=20.0)
+    rng = np.random.default_rng(seed)
+    return Lattice(base.vertices + rng.normal(scale=0.15 * spacing, size=base.vertices.shape), base.faces)
+
+
+def test_tilted_cuts_are_clear_of_their_neighbours():
+    """Bars of a jittered patch with no clear perpendicular disk: those given a tilted cut have it
+    clear of the other bars and spheres at both nodes (checked on the disk's points, not the
+    envelopes the planner used), and their nodes no longer need fusing together. The patch
+    (clusters and tilted cuts) builds into one valid solid, first time."""
+    from splintcad.hubs import CLEARANCE_MM, plan_clusters, plan_cuts, plan_tilted_cuts
+
+    bars = prepare_bars(_jittered_patch())
+    cut = plan_cuts(bars)
+    tilted, tilt = plan_tilted_cuts(bars, cut)
+    new = np.isnan(cut) & ~np.isnan(tilted)
+    assert new.sum() >= 1 and (np.hypot(tilt[new, 0], tilt[new, 1]) > 0).all()
+    assert (tilt[~new] == 0).all() and np.array_equal(tilted[~np.isnan(cut)], cut[~np.isnan(cut)])
+    only = np.where(new, tilted, np.nan)
+    assert _disk_clearance(bars, only, tilt).min() > 0.5 * CLEARANCE_MM
+    before, after = np.bincount(plan_clusters(bars, cut)), np.bincount(plan_clusters(bars, tilted, tilt=tilt))
+    assert after[after > 1].sum() < before[before > 1].sum()
+    res = build_solid(bars, method="hubs")
+    assert res.valid and res.solids == 1 and res.part.is_valid and not res.attempts
+    assert res.route["tilted_cuts"] == new.sum() and res.route["cluster_nodes"] == after[after > 1].sum()
+    assert abs(res.volume_error) < 0.002
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not (DATA / "wrist_draft_lattice.obj").is_file(), reason="needs ../shared/data")
 def test_hubs_build_the_faithful_wrist_lattice():
@@ -236,5 +269,6 @@ def test_hubs_build_the_faithful_wrist_lattice():
 
     lattice = optimize(read_lattice(DATA / "wrist_draft_lattice.obj"), mode="faithful").lattice
     res = build_solid(lattice, method="hubs")
-    assert res.valid and res.solids == 1 and res.part.is_valid
+    assert res.valid and res.solids == 1 and res.part.is_valid and not res.attempts
     assert abs(res.volume_error) < 0.01
+    assert res.route["tilted_cuts"] > 20 and res.route["cluster_nodes"] < 40  # 49 without tilted cuts
