@@ -19,7 +19,8 @@ its outward distance w from c. With h = sqrt(R^2 - r^2):
   two equal cylinders through one point meet in their bisector plane, in an
   ellipse (centre c, semi-axes r and sqrt(r^2 + c_j^2), c_j = r cot(theta/2)).
 
-So bar k's face is the annulus between its cut circle and the *envelope*
+So bar k's face is the annulus between its cut (a circle, or an ellipse where
+the cut plane is tilted) and the *envelope*
 E(u) = max(h, max_j c_j cos(u - u_j)), a chain of circle arcs (shared with the
 sphere) and ellipse arcs (shared with bar j); its breakpoints are the roots of
 h = c_j cos(u - u_j) and c_j cos(u - u_j) = c_l cos(u - u_l), in closed form.
@@ -491,9 +492,12 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
             another node at that node makes OCCT's later fuse with the other
             node's sphere and bars find exact circles and ellipses (see
             :mod:`splintcad.hubs`).
+        tilt: (m, 2) each cut's tilt (s, t): the cut plane passes through the
+            axis at ``v_cut`` and meets the cylinder at v_cut + s cos u + t sin u
+            (u the angle from the seam), an ellipse; default zero, a circle.
 
     Returns the faces (m cylinder faces and the sphere's faces, with shared
-    edges) and the m cut-circle edges, which are the hub's only free edges.
+    edges) and the m cut edges, which are the hub's only free edges.
     """
     centre = np.asarray(centre, float)
     origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)

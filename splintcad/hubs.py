@@ -6,6 +6,15 @@ its sphere united with its bars' pieces on its side of the cuts; neighbouring
 hubs then meet only on the cut disks, so the solid is the hubs' faces minus
 those disks, sewn along the cut circles: no boolean between hubs at all.
 
+Tilted cuts. On a short bar no perpendicular disk may be clear of both ends,
+yet the two ends' envelopes (where their spheres and other bars leave the bar)
+often rise on different sides of it, and a tilted plane fits between them
+(:func:`plan_tilted_cuts`). The cut is then an ellipse, and the bar's two nodes
+stay one-node hubs instead of being fused together. On the paper's draft this
+cuts 74 of the 178 bars without a clear disk and takes the nodes in clusters
+from 131 to 84 (largest cluster 30 -> 16); on the faithful-optimised lattice
+26 of 57, 49 -> 33 (17 -> 10); ``bench/cluster_plan.py`` prints these.
+
 A hub of one node whose bars share one radius is built face by face from
 closed-form curves (:mod:`splintcad.hub_faces`, about 10 ms); a hub of mixed
 radii, or one hub_faces refuses, is fused by OCCT (about 150 ms). Both run in
@@ -48,8 +57,8 @@ final checks of the whole solid. A failure raises
 every hub, then to its bisection tree.
 
 The two pieces of a cut bar share one frame (axis, seam direction), so their
-cut circles are the same curve with the same parameters, which the sewing
-merges exactly (1e-6 mm).
+cut circles (or ellipses) are the same curve with the same parameters, which
+the sewing merges exactly (1e-6 mm).
 """
 
 from __future__ import annotations
@@ -429,7 +438,7 @@ def _cluster_solids(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
 
 
 def _hub_solid(faces: list, cuts: list, sign: np.ndarray) -> TopoDS_Shape:
-    """A directly built hub closed with planar disks on its cut circles (shared edges, no sewing)."""
+    """A directly built hub closed with planar disks on its cut edges (shared edges, no sewing)."""
     builder, shell = BRep_Builder(), TopoDS_Shell()
     builder.MakeShell(shell)
     for f in faces:

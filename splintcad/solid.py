@@ -8,7 +8,8 @@ sphere; the union of all of them is the splint. Routes:
   this order):
 
   - **node hubs** (:mod:`splintcad.hubs`): every bar cut where its cross-section
-    is clear of everything else; each node's sphere with its bar pieces is a
+    is clear of everything else (by a tilted plane where no perpendicular
+    one is); each node's sphere with its bar pieces is a
     *hub*, and the hubs are sewn along the cut circles: no boolean between
     hubs. A hub of one node with equal bars is built face by face from its
     closed-form intersection curves (:mod:`splintcad.hub_faces`, about 10 ms, no
