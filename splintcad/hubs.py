@@ -66,12 +66,12 @@ from __future__ import annotations
 import numpy as np
 from OCP.BRep import BRep_Builder
 from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Common
 from OCP.BRepBuilderAPI import (BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid, BRepBuilderAPI_MakeWire,
                                 BRepBuilderAPI_Sewing)
 from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
 from OCP.BRepLib import BRepLib
 from OCP.BRepPrim import BRepPrim_Cylinder
-from OCP.BRepAlgoAPI import BRepAlgoAPI_Common
 from OCP.BRepPrimAPI import BRepPrimAPI_MakeHalfSpace, BRepPrimAPI_MakeSphere
 from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Plane
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pln, gp_Pnt
@@ -226,8 +226,8 @@ def plan_tilted_cuts(bars: _solid.BarSet, cut: np.ndarray,
         except NotDirect:
             continue
         r = float(bars.bar_radius[k])
-        v, s, t, margin = _best_tilt(lo, hi, r * MAX_TILT / np.sqrt(2.0), r, float(length[k]),
-                                     float(bars.node_radius[i]) + clearance_mm, float(bars.node_radius[j]) + clearance_mm)
+        near, far = (float(bars.node_radius[end]) + clearance_mm for end in (i, j))
+        v, s, t, margin = _best_tilt(lo, hi, r * MAX_TILT / np.sqrt(2.0), r, float(length[k]), near, far)
         if margin > 0:
             cut[k], tilt[k] = v, (s, t)
     return cut, tilt
@@ -470,8 +470,9 @@ def _is_disk(face) -> bool:
 
 def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float]:
     """Worker: fuse one cluster (its nodes, every bar's cut, whether to fuse it from direct hubs, and
-    optionally every bar's cut tilt) and check it; return (BRep text, volume mm^3, mesh-union volume mm^3, directly built hubs in it, the
-    volume mm^3 its faces other than the cut disks add to the sewn solid, see :func:`face_volume`)."""
+    optionally every bar's cut tilt) and check it; return (BRep text, volume mm^3, mesh-union volume
+    mm^3, directly built hubs in it, the volume mm^3 its faces other than the cut disks add to the
+    sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
     nodes, cuts, direct, *rest = job
@@ -593,9 +594,9 @@ def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarr
 
 
 def run_direct(job: tuple) -> tuple[bytes, list[int], float]:
-    """Worker: build one-node hubs directly (their nodes, every bar's cut and optionally its tilt); return (BRep text of a
-    compound of their faces, the nodes that cannot be built directly and must be fused, the volume
-    mm^3 the faces add to the sewn solid, see :func:`face_volume`)."""
+    """Worker: build one-node hubs directly (their nodes, every bar's cut and optionally its tilt);
+    return (BRep text of a compound of their faces, the nodes that cannot be built directly and must
+    be fused, the volume mm^3 the faces add to the sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
     nodes, cut, *rest = job
