@@ -233,19 +233,46 @@ def plan_tilted_cuts(bars: _solid.BarSet, cut: np.ndarray,
     return cut, tilt
 
 
+def _segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """(m,) smallest distances between segments p1-q1 and p2-q2 (rows; a segment may be a point),
+    after Ericson, Real-Time Collision Detection, 5.1.9."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = np.einsum("ij,ij->i", d1, d1), np.einsum("ij,ij->i", d2, d2)
+    b, c, f = np.einsum("ij,ij->i", d1, d2), np.einsum("ij,ij->i", d1, r), np.einsum("ij,ij->i", d2, r)
+    tiny = 1e-12
+    safe_a, safe_e = np.where(a > tiny, a, 1.0), np.where(e > tiny, e, 1.0)
+    den = a * e - b * b
+    # General case: s from the lines' closest points (0 for parallel lines), t from s, both clamped.
+    s = np.clip((b * f - c * e) / np.where(den > 0, den, 1.0), 0, 1)
+    s = np.where(den > tiny * np.maximum(a * e, tiny), s, 0.0)
+    t = (b * s + f) / safe_e
+    s = np.where(t < 0, np.clip(-c / safe_a, 0, 1), np.where(t > 1, np.clip((b - c) / safe_a, 0, 1), s))
+    t = np.clip(t, 0, 1)
+    # A point against a segment, and a point against a point.
+    s = np.where(e <= tiny, np.clip(-c / safe_a, 0, 1), s)
+    t = np.where(e <= tiny, 0.0, t)
+    s = np.where(a <= tiny, 0.0, s)
+    t = np.where(a <= tiny, np.clip(f / safe_e, 0, 1), t)
+    s = np.where((a <= tiny) & (e <= tiny), 0.0, s)
+    t = np.where((a <= tiny) & (e <= tiny), 0.0, t)
+    return np.linalg.norm(p1 + s[:, None] * d1 - (p2 + t[:, None] * d2), axis=1)
+
+
 def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CLEARANCE_MM,
                   tilt: np.ndarray | None = None) -> np.ndarray:
     """(n,) cluster label of every node: nodes whose pieces may touch share a label.
 
-    A bar without a clear cut joins its two nodes. Then the pieces (a bar's part
-    on either side of its cut, owned by that side's node) and the spheres are
-    sampled along their axes every ``s`` mm; two samples of primitives owned by
-    different nodes closer than ``r_a + r_b + clearance + s`` join their owners
-    (capsules contain the cylinders and the sampling error is at most ``s``,
-    so no contact is missed). Pairs of bars sharing a node, and a sphere with
-    its own bars, are exempt: :func:`plan_cuts` keeps those apart exactly. A
-    piece cut by a tilted plane (``tilt``, :func:`plan_tilted_cuts`) is taken
-    to reach as far as its cut ellipse does.
+    A bar without a clear cut joins its two nodes. Then two primitives owned by
+    different nodes (the pieces, a bar's part on either side of its cut owned
+    by that side's node, and the spheres) join their owners when the capsules
+    around them come within ``clearance_mm``: exact segment distances (capsules
+    contain the cylinders, so no contact is missed), for the pairs whose axes,
+    sampled every ``s`` mm, come within the largest such distance plus ``s``.
+    Pairs of bars sharing a node, and a sphere with its own bars, are exempt:
+    :func:`plan_cuts` keeps those apart exactly. A piece cut by a tilted plane
+    (``tilt``, :func:`plan_tilted_cuts`) is taken to reach as far as its cut
+    ellipse does. (Sampled distances with a margin of ``s``, as before, fused
+    6 more nodes of the faithful wrist lattice, 3 of the paper's draft.)
     """
     e, n = bars.edges, len(bars.nodes)
     t0, t1 = _solid.bar_trims(bars)
@@ -271,9 +298,16 @@ def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CL
     ends_i = np.where(bar_of[i, None] >= 0, e[np.maximum(bar_of[i], 0)], owner[i, None])  # a sphere: its node
     ends_j = np.where(bar_of[j, None] >= 0, e[np.maximum(bar_of[j], 0)], owner[j, None])
     share = (ends_i[:, :, None] == ends_j[:, None, :]).any(axis=(1, 2))
-    dist = np.linalg.norm(pts[i] - pts[j], axis=1)
-    touch = (dist < radius[i] + radius[j] + clearance_mm + s) & (owner[i] != owner[j]) & ~share
-    links = np.vstack([np.stack([owner[i[touch]], owner[j[touch]]], 1), e[whole]])
+    keep = (owner[i] != owner[j]) & ~share
+    # The candidate pairs of primitives (piece h, or sphere 2k + v), each once, then their exact distance.
+    prim = np.concatenate([piece, 2 * len(e) + np.arange(n)])
+    pair = np.unique(np.sort(np.stack([prim[i[keep]], prim[j[keep]]], 1), axis=1), axis=0)
+    seg_a, seg_b = np.vstack([a, bars.nodes]), np.vstack([b, bars.nodes])
+    rad = np.concatenate([np.repeat(bars.bar_radius, 2), bars.node_radius])
+    own = np.concatenate([e.ravel(), np.arange(n)])
+    gap = _segment_distance(seg_a[pair[:, 0]], seg_b[pair[:, 0]], seg_a[pair[:, 1]], seg_b[pair[:, 1]])
+    touch = gap < rad[pair[:, 0]] + rad[pair[:, 1]] + clearance_mm
+    links = np.vstack([own[pair[touch]].reshape(-1, 2), e[whole]])
     g = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
     return connected_components(g, directed=False)[1]
 
@@ -307,11 +341,10 @@ def _cylinder(centre: np.ndarray, direction: np.ndarray, seam: np.ndarray, radiu
 def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool, solid: bool = True,
            tilt: np.ndarray | None = None):
     """Bar k, whole or its piece at ``node`` (up to its cut, tilted by ``tilt[k]`` if given): as an
-    OCCT solid (None unless ``solid``) and as a segment (start, end) for the mesh check.
-
-    A tilted cut through the axis at ``cut`` leaves the piece the volume of a
-    perpendicular one there, and nothing else is near it, so the check's
-    segment stops at ``cut`` either way."""
+    OCCT solid (None unless ``solid``), as a segment (start, end) for the mesh check, and the
+    tilted cut's plane as manifold3d's ``trim_by_plane`` takes it (unit normal into the piece,
+    offset; None for a perpendicular cut). A tilted piece's segment runs on to the farthest
+    point of its cut; the plane trims it."""
     g = _geometry(bars)
     i, j = bars.edges[k]
     d, seam, length, t0, t1 = g["d"][k], g["seam"][k], g["length"][k], g["t0"][k], g["t1"][k]
@@ -323,20 +356,23 @@ def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool,
     else:  # the piece at j: same axis direction and seam as the piece at i
         c, v0, v1 = bars.nodes[j], cut[k] - length, -t1
         ext = (rho, 0.0)
-    shape = None
+    shape, trim = None, None
+    if rho > 0:
+        at = bars.nodes[i] + cut[k] * d  # where the plane crosses the axis
+        normal = float(bars.bar_radius[k]) * d - s * seam - t * np.cross(d, seam)  # towards the second node
+        normal /= np.linalg.norm(normal)
+        into = -normal if node == i else normal
+        trim = (into, float(into @ at))
     if solid:
         shape = _cylinder(c, d, seam, bars.bar_radius[k], v0 - ext[0], v1 + ext[1])
-        if rho > 0:  # cut by the tilted plane, keeping the node's side
-            r = float(bars.bar_radius[k])
-            normal = r * d - s * seam - t * np.cross(d, seam)
-            plane = BRepBuilderAPI_MakeFace(gp_Pln(gp_Pnt(*(bars.nodes[i] + cut[k] * d).tolist()),
-                                                   gp_Dir(*normal.tolist()))).Face()
+        if trim is not None:  # cut by the tilted plane, keeping the node's side
+            plane = BRepBuilderAPI_MakeFace(gp_Pln(gp_Pnt(*at.tolist()), gp_Dir(*normal.tolist()))).Face()
             half = BRepPrimAPI_MakeHalfSpace(plane, gp_Pnt(*bars.nodes[node].tolist())).Solid()
             op = BRepAlgoAPI_Common(shape, half)
             if not op.IsDone() or len(_solid.solids_of(op.Shape())) != 1:
                 raise StageError(f"cutting bar {k} by its tilted plane failed")
             shape = _solid.solids_of(op.Shape())[0]
-    return shape, (c + v0 * d, c + v1 * d)
+    return shape, (c + (v0 - ext[0]) * d, c + (v1 + ext[1]) * d), trim
 
 
 def _sphere(bars: _solid.BarSet, node: int) -> TopoDS_Shape:
@@ -347,22 +383,22 @@ def _sphere(bars: _solid.BarSet, node: int) -> TopoDS_Shape:
 
 def _cluster_parts(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray, solids: bool = True,
                    tilt: np.ndarray | None = None):
-    """OCCT primitives of a cluster (only if ``solids``), the same primitives as segments for the mesh
-    check, and the cut-bar count."""
+    """OCCT primitives of a cluster (only if ``solids``), the same primitives as segments and tilted
+    cut planes for the mesh check (:func:`splintcad.solid.mesh_of_segments`), and the cut-bar count."""
     e = bars.edges
     inside = np.zeros(len(bars.nodes), bool)
     inside[nodes] = True
     at = np.nonzero(inside[e[:, 0]] | inside[e[:, 1]])[0]
-    shapes, seg_a, seg_b = [], [], []
+    shapes, seg_a, seg_b, trims = [], [], [], []
     for k in at.tolist():
         i, j = e[k]
-        shape, (a, b) = _piece(bars, k, i if inside[i] else j, cut, whole=bool(inside[i] and inside[j]),
-                               solid=solids, tilt=tilt)
+        shape, (a, b), trim = _piece(bars, k, i if inside[i] else j, cut, whole=bool(inside[i] and inside[j]),
+                                     solid=solids, tilt=tilt)
         shapes.append(shape)
-        seg_a.append(a), seg_b.append(b)
+        seg_a.append(a), seg_b.append(b), trims.append(trim)
     shapes += [_sphere(bars, v) for v in nodes.tolist()] if solids else []
     cut = int((inside[e[at, 0]] != inside[e[at, 1]]).sum())
-    return shapes, (np.array(seg_a), np.array(seg_b), bars.bar_radius[at]), cut
+    return shapes, (np.array(seg_a), np.array(seg_b), bars.bar_radius[at], trims), cut
 
 
 CUT, LOOSE = -1, -2
@@ -477,8 +513,8 @@ def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float]:
     assert bars is not None
     nodes, cuts, direct, *rest = job
     tilt = rest[0] if rest else None
-    (a, b, r), cut = _cluster_parts(bars, nodes, cuts, solids=False)[1:]
-    mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes], _solid.CHECK_SEGMENTS)
+    (a, b, r, trims), cut = _cluster_parts(bars, nodes, cuts, solids=False, tilt=tilt)[1:]
+    mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes], _solid.CHECK_SEGMENTS, trims)
     mv, pieces = mesh.volume(), len(mesh.decompose())
 
     def problem(shape: TopoDS_Shape) -> tuple[str | None, float, list]:

@@ -369,13 +369,19 @@ def _mesh_primitives(a: np.ndarray, d: np.ndarray, length: np.ndarray, radius: n
 
 
 def mesh_of_segments(a: np.ndarray, b: np.ndarray, radius: np.ndarray, centres: np.ndarray,
-                     node_radius: np.ndarray, segments: int = MESH_SEGMENTS):
-    """manifold3d union of cylinders from ``a`` to ``b`` (radius per row) and spheres (mm)."""
+                     node_radius: np.ndarray, segments: int = MESH_SEGMENTS, trims: Sequence = ()):
+    """manifold3d union of cylinders from ``a`` to ``b`` (radius per row) and spheres (mm).
+
+    ``trims``: per cylinder None or a plane (unit normal, offset) that cuts it,
+    keeping the side the normal points to (a bar piece with a tilted cut)."""
     import manifold3d as m3
 
     d = b - a
     length = np.linalg.norm(d, axis=1)
     prims = _mesh_primitives(a, d / length[:, None], length, radius, centres, node_radius, segments)
+    for n, trim in enumerate(trims):
+        if trim is not None:
+            prims[n] = prims[n].trim_by_plane(tuple(trim[0].tolist()), trim[1])
     return m3.Manifold.batch_boolean(prims, m3.OpType.Add)
 
 

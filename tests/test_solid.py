@@ -229,6 +229,37 @@ def test_cut_disks_are_clear_of_their_neighbours():
         assert _disk_clearance(bars, cut).min() > 0.5 * CLEARANCE_MM
 
 
+def test_segment_distance_matches_brute_force():
+    from splintcad.hubs import _segment_distance
+
+    rng = np.random.default_rng(0)
+    p1, q1, p2, q2 = (rng.normal(size=(400, 3)) for _ in range(4))
+    q1[:40], q2[20:60] = p1[:40], p2[20:60]  # points against segments, and against points
+    q2[80:100] = p2[80:100] + 0.3 * (q1[80:100] - p1[80:100])  # parallel segments
+    got = _segment_distance(p1, q1, p2, q2)
+    t = np.linspace(0.0, 1.0, 401)
+    a = p1[:, None] + t[None, :, None] * (q1 - p1)[:, None]
+    b = p2[:, None] + t[None, :, None] * (q2 - p2)[:, None]
+    brute = np.array([np.linalg.norm(a[k][:, None] - b[k][None], axis=2).min() for k in range(len(p1))])
+    assert (got <= brute + 1e-12).all() and (brute - got).max() < 2e-2
+
+
+def test_clusters_join_only_bars_that_come_within_the_clearance():
+    """Two bars crossing at right angles, one above the other: 0.3 mm apart they stay separate hubs
+    (the sampled test, margin r/4, used to join them); 0.02 mm apart, crossing where both are cut,
+    all four pieces touch and the four nodes are one cluster."""
+    from splintcad.hubs import plan_clusters, plan_cuts
+    from splintcad.solid import BarSet
+
+    r = 2.0
+    for gap, clusters in ((0.3, 4), (0.02, 1)):
+        z = 2 * r + gap  # between the axes
+        nodes = np.array([[0.0, 0, 0], [10.0, 0, 0], [5.0, -5, z], [5.0, 5, z]])
+        bars = BarSet(nodes, np.array([[0, 1], [2, 3]]), np.full(2, r), np.full(4, 1.25 * r),
+                      tuple((i,) for i in range(4)))
+        assert len(set(plan_clusters(bars, plan_cuts(bars)).tolist())) == clusters
+
+
 def _jittered_patch(seed: int = 4, spacing: float = 9.0) -> Lattice:
     """A 9 mm patch with its nodes moved at random (sd 1.35 mm): short, skewed bars."""
     base = cylinder_patch(5, 4, spacing=spacing, radius=20.0)
