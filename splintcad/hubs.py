@@ -12,8 +12,8 @@ often rise on different sides of it, and a tilted plane fits between them
 (:func:`plan_tilted_cuts`). The cut is then an ellipse, and the bar's two nodes
 stay one-node hubs instead of being fused together. On the paper's draft this
 cuts 74 of the 178 bars without a clear disk and takes the nodes in clusters
-from 131 to 84 (largest cluster 30 -> 16); on the faithful-optimised lattice
-26 of 57, 49 -> 33 (17 -> 10); ``bench/cluster_plan.py`` prints these.
+from 131 to 81 (largest cluster 30 -> 16); on the faithful-optimised lattice
+26 of 57, 48 -> 27 (17 -> 10); ``bench/cluster_plan.py`` prints these.
 
 A hub of one node whose bars share one radius is built face by face from
 closed-form curves (:mod:`splintcad.hub_faces`, about 10 ms); a hub of mixed
