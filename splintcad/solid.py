@@ -18,8 +18,8 @@ sphere; the union of all of them is the splint. Routes:
     and then fused with each other in worker processes. On the lattice our
     optimiser makes of the paper's draft the hubs take 3.8-4.6 s against the
     tree's 47 s (2.0-2.2x a manifold3d union of the same bars), on the draft
-    itself 7.7-7.9 s (4.2-4.4x) against 47 s, and on our faithful-optimised
-    wrist lattice 4.9-6.3 s (2.6-2.9x), where all three tree attempts broke
+    itself 6.8-7.6 s (3.6-3.8x) against 47 s, and on our faithful-optimised
+    wrist lattice 5.0-5.2 s (2.6-2.7x), where all three tree attempts broke
     (7 to 14 solids). Should the directly built hubs fail the final checks,
     every hub is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
