@@ -35,7 +35,7 @@ cut disk. Where a lattice is too tight for that (a bar with no clear place to
 cut, a node close to another node's bar), the nodes involved are merged into
 one *cluster* (:func:`plan_clusters`): its bars between its own nodes stay
 whole and it is fused as one piece. The contact test is conservative
-(capsules around the bars, sampled, plus a margin).
+(exact distances between capsules around the bars, plus a clearance).
 
 A cluster is fused from direct hubs, not from primitives. Each bar between
 two of its nodes is carried whole by the hub of one end (:func:`_owners`),
@@ -49,8 +49,8 @@ instead of 28-30 s (one core). A hub that hub_faces refuses joins the fuse as
 its primitives, and a bar neither end can carry as a cylinder of its own.
 
 Every cluster is checked: one solid per mesh-union piece, volume within 0.2 % of
-the mesh union of the same primitives, and exactly one planar face, a full
-circle, per cut bar. A cluster that fails is fused again from its primitives
+the mesh union of the same primitives, and exactly one planar face, a whole
+circle or ellipse, per cut bar. A cluster that fails is fused again from its primitives
 (batched, then one at a time). Directly built one-node hubs are covered by the
 final checks of the whole solid. A failure raises
 :class:`~splintcad.errors.StageError`, and build_solid falls back to fusing
@@ -290,24 +290,22 @@ def plan_clusters(bars: _solid.BarSet, cut: np.ndarray, clearance_mm: float = CL
     first = np.repeat(np.cumsum(counts) - counts, counts)
     frac = (np.arange(counts.sum()) - first) / np.repeat(counts - 1, counts)
     pts = np.vstack([a[piece] + frac[:, None] * (b - a)[piece], bars.nodes])
-    owner = np.concatenate([e.ravel()[piece], np.arange(n)])
-    radius = np.concatenate([np.repeat(bars.bar_radius, 2)[piece], bars.node_radius])
-    bar_of = np.concatenate([piece // 2, np.full(n, -1)])
-    pairs = cKDTree(pts).query_pairs(2 * float(radius.max()) + clearance_mm + s, output_type="ndarray")
-    i, j = pairs[:, 0], pairs[:, 1]
-    ends_i = np.where(bar_of[i, None] >= 0, e[np.maximum(bar_of[i], 0)], owner[i, None])  # a sphere: its node
-    ends_j = np.where(bar_of[j, None] >= 0, e[np.maximum(bar_of[j], 0)], owner[j, None])
-    share = (ends_i[:, :, None] == ends_j[:, None, :]).any(axis=(1, 2))
-    keep = (owner[i] != owner[j]) & ~share
-    # The candidate pairs of primitives (piece h, or sphere 2k + v), each once, then their exact distance.
-    prim = np.concatenate([piece, 2 * len(e) + np.arange(n)])
-    pair = np.unique(np.sort(np.stack([prim[i[keep]], prim[j[keep]]], 1), axis=1), axis=0)
+    # Per primitive (piece h, or sphere 2k + v): its segment, radius, owner and bar (-1: a sphere).
     seg_a, seg_b = np.vstack([a, bars.nodes]), np.vstack([b, bars.nodes])
     rad = np.concatenate([np.repeat(bars.bar_radius, 2), bars.node_radius])
     own = np.concatenate([e.ravel(), np.arange(n)])
-    gap = _segment_distance(seg_a[pair[:, 0]], seg_b[pair[:, 0]], seg_a[pair[:, 1]], seg_b[pair[:, 1]])
-    touch = gap < rad[pair[:, 0]] + rad[pair[:, 1]] + clearance_mm
-    links = np.vstack([own[pair[touch]].reshape(-1, 2), e[whole]])
+    bar_of = np.concatenate([np.arange(2 * len(e)) // 2, np.full(n, -1)])
+    prim = np.concatenate([piece, 2 * len(e) + np.arange(n)])  # the primitive of every sample
+    pairs = cKDTree(pts).query_pairs(2 * float(rad.max()) + clearance_mm + s, output_type="ndarray")
+    pair = prim[pairs]
+    pair = np.unique(np.sort(pair[own[pair[:, 0]] != own[pair[:, 1]]], axis=1), axis=0)  # candidates, each once
+    i, j = pair[:, 0], pair[:, 1]
+    ends_i = np.where(bar_of[i, None] >= 0, e[np.maximum(bar_of[i], 0)], own[i, None])  # a sphere: its node
+    ends_j = np.where(bar_of[j, None] >= 0, e[np.maximum(bar_of[j], 0)], own[j, None])
+    share = (ends_i[:, :, None] == ends_j[:, None, :]).any(axis=(1, 2))
+    i, j = i[~share], j[~share]
+    touch = _segment_distance(seg_a[i], seg_b[i], seg_a[j], seg_b[j]) < rad[i] + rad[j] + clearance_mm
+    links = np.vstack([np.stack([own[i[touch]], own[j[touch]]], 1), e[whole]])
     g = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
     return connected_components(g, directed=False)[1]
 
@@ -506,13 +504,12 @@ def _is_disk(face) -> bool:
 
 def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float]:
     """Worker: fuse one cluster (its nodes, every bar's cut, whether to fuse it from direct hubs, and
-    optionally every bar's cut tilt) and check it; return (BRep text, volume mm^3, mesh-union volume
+    every bar's cut tilt or None) and check it; return (BRep text, volume mm^3, mesh-union volume
     mm^3, directly built hubs in it, the volume mm^3 its faces other than the cut disks add to the
     sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
-    nodes, cuts, direct, *rest = job
-    tilt = rest[0] if rest else None
+    nodes, cuts, direct, tilt = job
     (a, b, r, trims), cut = _cluster_parts(bars, nodes, cuts, solids=False, tilt=tilt)[1:]
     mesh = _solid.mesh_of_segments(a, b, r, bars.nodes[nodes], bars.node_radius[nodes], _solid.CHECK_SEGMENTS, trims)
     mv, pieces = mesh.volume(), len(mesh.decompose())
@@ -630,13 +627,12 @@ def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarr
 
 
 def run_direct(job: tuple) -> tuple[bytes, list[int], float]:
-    """Worker: build one-node hubs directly (their nodes, every bar's cut and optionally its tilt);
+    """Worker: build one-node hubs directly (their nodes, every bar's cut and its tilt or None);
     return (BRep text of a compound of their faces, the nodes that cannot be built directly and must
     be fused, the volume mm^3 the faces add to the sewn solid, see :func:`face_volume`)."""
     bars = _solid._BARS
     assert bars is not None
-    nodes, cut, *rest = job
-    tilt = rest[0] if rest else None
+    nodes, cut, tilt = job
     comp, builder = TopoDS_Compound(), BRep_Builder()
     builder.MakeCompound(comp)
     refused = []

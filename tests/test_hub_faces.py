@@ -31,7 +31,7 @@ def test_every_hub_matches_the_fused_hub(patch):
     for node in range(len(bars.nodes)):
         body = _closed_hub(bars, node, cut)
         vol = solid.volume_and_centre(body)[0]
-        fused_vol = hubs.run_cluster((np.array([node]), cut, False))[1]
+        fused_vol = hubs.run_cluster((np.array([node]), cut, False, None))[1]
         assert solid.is_valid(body), node
         assert vol == pytest.approx(fused_vol, rel=1e-6), node
         ks = np.nonzero((bars.edges == node).any(axis=1))[0]
@@ -120,14 +120,14 @@ def test_a_tight_cluster_is_fused_from_direct_hubs(tight):
     assert np.isnan(cut).all() and (label == 0).all()
     owner = hubs._owners(bars, nodes)
     assert (owner >= 0).all()  # every bar carried by one of its ends
-    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True))
-    _, fused_vol, _, none, _ = hubs.run_cluster((nodes, cut, False))
+    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True, None))
+    _, fused_vol, _, none, _ = hubs.run_cluster((nodes, cut, False, None))
     assert none == 0 and direct == len(nodes)
     shape = solid._from_brep(text)
     assert solid.is_valid(shape) and len(solid.solids_of(shape)) == 1
     assert vol == pytest.approx(fused_vol, rel=1e-6)
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
-    assert hubs.run_cluster((nodes, cut, True))[0] == text  # deterministic
+    assert hubs.run_cluster((nodes, cut, True, None))[0] == text  # deterministic
 
 
 def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(tight, monkeypatch):
@@ -141,7 +141,7 @@ def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(tight, monke
         return solids[1:], direct
 
     monkeypatch.setattr(hubs, "_cluster_solids", one_hub_left_out)
-    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True))
+    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True, None))
     assert direct == 0  # the primitives' fuse was kept
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
 
@@ -155,7 +155,7 @@ def test_a_cluster_half_a_percent_off_the_mesh_union_is_refused(tight, monkeypat
     real = solid.mesh_of_segments
     monkeypatch.setattr(solid, "mesh_of_segments", lambda *a: real(*a).scale([1.005 ** (1 / 3)] * 3))
     with pytest.raises(StageError, match="volume"):
-        hubs.run_cluster((nodes, cut, True))
+        hubs.run_cluster((nodes, cut, True, None))
 
 
 def _z_bars(length: float = 9.0):
