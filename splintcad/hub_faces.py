@@ -5,7 +5,7 @@ centre c and m bar pieces of one radius r, each a cylinder whose axis runs
 through c. For that case every curve of the fused surface is known exactly, so
 the faces can be built directly instead of asking a boolean to find them
 (which costs OCCT about 150 ms per hub, most of it intersecting and
-classifying; building the faces here takes about 10 ms, a third of it
+classifying; building the faces here takes about 10 ms, a quarter of it
 fitting pcurves).
 
 The geometry. Let a_k be bar k's outward unit direction and measure a point of
@@ -30,9 +30,10 @@ x . a_k > h around the bars, bounded by loops of those same arcs.
 Every edge is made once and shared by its two faces, with a parameter curve
 (pcurve) on each: exact lines for the circles on their own cylinder and the
 seams; elsewhere B-splines fitted to ``FIT_ERROR_MM`` (checked between the
-samples): one Bezier span of degree 8 where that is close enough (93 % of the
-one-node hubs' pcurves on the wrist lattices, 75 % in their tight clusters),
-else OCCT's approximation of degree 5 to 8 with more spans. Bar j's ellipse
+samples): Bezier spans of degree 8, one where that is close enough (87-91 % of
+the one-node hubs' pcurves on the wrist lattices, 68-74 % in their tight
+clusters), else halved where they miss (2 to 18 spans); OCCT's approximation
+only where 32 spans would not do (1 pcurve of 10,000 there). Bar j's ellipse
 pcurve is bar k's under an exact affine map. Edge and vertex tolerance is
 ``TOLERANCE_MM``.
 
@@ -212,23 +213,34 @@ _BEZ_ALL = _bernstein(np.linspace(0.0, 1.0, 33), BEZIER_DEGREE)  # the 17 sample
 _BEZ_INNER = np.linalg.pinv(_BEZ_ALL[::2, 1:-1])
 
 
-def _bezier(uv_all: np.ndarray, t0: float, t1: float):
-    """One Bezier span of degree 8 (a B-spline without inner knots) fitted to 17 (u, v) samples
-    uniform in t0..t1, and its largest error (u, v units) at those and the 16 points halfway;
-    numpy least squares with one fixed matrix: 29 us, against 154 us for Geom2dAPI_PointsToBSpline
-    and its check."""
+def _bezier_poles(uv_all: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The poles (9, 2) of one Bezier span of degree 8 fitted to 17 (u, v) samples (the even rows of
+    ``uv_all``, uniform in the curve's parameter) and its errors (u, v units) at all 33 rows, the
+    samples and the points halfway; numpy least squares with one fixed matrix."""
     uv = uv_all[::2]
     ends = np.stack([uv[0], uv[-1]])
     inner = _BEZ_INNER @ (uv - _BEZ_ALL[::2, [0, -1]] @ ends)
     poles = np.vstack([uv[:1], inner, uv[-1:]])
-    err = np.abs(_BEZ_ALL @ poles - uv_all)
+    return poles, np.abs(_BEZ_ALL @ poles - uv_all)
+
+
+def _spline(spans: list[tuple[np.ndarray, float, float]]):
+    """A 2D B-spline of degree 8 made of Bezier spans (poles, t0, t1) that follow one another, each
+    ending on the next one's first pole: knots of multiplicity 8 between them (C0 there)."""
+    poles = np.vstack([spans[0][0]] + [p[1:] for p, _, _ in spans[1:]])
     arr = TColgp_Array1OfPnt2d(1, len(poles))
     for i, (u, v) in enumerate(poles.tolist(), start=1):
         arr.SetValue(i, gp_Pnt2d(u, v))
-    knots, mults = TColStd_Array1OfReal(1, 2), TColStd_Array1OfInteger(1, 2)
-    knots.SetValue(1, t0), knots.SetValue(2, t1)
-    mults.SetValue(1, BEZIER_DEGREE + 1), mults.SetValue(2, BEZIER_DEGREE + 1)
-    return Geom2d_BSplineCurve(arr, knots, mults, BEZIER_DEGREE), err
+    n = len(spans) + 1
+    knots, mults = TColStd_Array1OfReal(1, n), TColStd_Array1OfInteger(1, n)
+    for i, t in enumerate([spans[0][1]] + [t1 for _, _, t1 in spans], start=1):
+        knots.SetValue(i, t)
+        mults.SetValue(i, BEZIER_DEGREE + 1 if i in (1, n) else BEZIER_DEGREE)
+    return Geom2d_BSplineCurve(arr, knots, mults, BEZIER_DEGREE)
+
+
+MAX_SPAN_SPLITS = 5
+"""How often :func:`_fit` may halve a Bezier span that misses (at most 2^5 = 32 spans)."""
 
 
 def _mapped(pc, su: float, ou: float, sv: float, ov: float = 0.0):
@@ -307,14 +319,39 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
     """The pcurve of ``curve`` (t0..t1) on ``surf``, its u starting in [u_lo, u_lo + 2 pi), and its
     sampled (u, v) points.
 
-    Fitted to 17 samples, then checked halfway between them (and, for the
-    Bezier, on them): first as one Bezier span (:func:`_bezier`), then by
-    OCCT, the samples doubling until the pcurve is within ``FIT_ERROR_MM``
-    (measured on the surface) of the curve there. After the first miss they are spaced by
-    (u, v) arc length as much as by t: a sphere arc passing near a pole
-    sweeps u fast there, and uniform samples left such arcs 3e-7 mm off even at 257.
+    First as Bezier spans of degree 8 (:func:`_bezier_poles`, 17 samples each,
+    checked on them and halfway between them): one span, and a span that misses
+    ``FIT_ERROR_MM`` (measured on the surface) is halved, up to
+    ``MAX_SPAN_SPLITS`` times. Spans go only where the curve needs them: a
+    sphere arc passing near a pole sweeps u fast there. This fits all but a few
+    pcurves (see :func:`_fit_occt`, the fallback) at about 40 us a span, where
+    OCCT's fit took 1-1.7 ms a pcurve.
     """
     scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])  # mm per unit of u, v (at most)
+    spans, samples = [], []
+
+    def span(a: float, b: float, lo: float, splits: int) -> bool:
+        uv_all = surf.uv(curve(np.linspace(a, b, 33)), lo)
+        poles, err = _bezier_poles(uv_all)
+        if float((err * scale).max()) <= FIT_ERROR_MM:
+            spans.append((poles, a, b))
+            samples.append(uv_all[::2] if not samples else uv_all[2::2])
+            return True
+        if splits == MAX_SPAN_SPLITS:
+            return False
+        m = 0.5 * (a + b)  # each half starts on a sample of this span: its u fixes the half's
+        return span(a, m, uv_all[0, 0] - np.pi, splits + 1) and span(m, b, uv_all[16, 0] - np.pi, splits + 1)
+
+    if span(t0, t1, u_lo, 0):
+        return _spline(spans), np.vstack(samples)
+    return _fit_occt(curve, t0, t1, surf, u_lo)
+
+
+def _fit_occt(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
+    """:func:`_fit` by OCCT's approximation (:func:`_approximate`), the samples doubling from 17 until
+    the pcurve is within ``FIT_ERROR_MM`` of the curve halfway between them. After the first miss
+    they are spaced by (u, v) arc length as much as by t."""
+    scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])
     n, spacing, dense_t = 17, None, None
     while True:
         if spacing is None:
@@ -323,10 +360,6 @@ def _fit(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
             t_all = np.interp(np.linspace(0.0, 1.0, 2 * n - 1), spacing, dense_t)
         uv_all = surf.uv(curve(t_all), u_lo)
         t, uv = t_all[::2], uv_all[::2]
-        if spacing is None and n == 17:
-            pc, err_uv = _bezier(uv_all, t0, t1)
-            if float((err_uv * scale).max()) <= FIT_ERROR_MM:
-                return pc, uv
         pc = _approximate(uv, t)
         got = np.array([(p.X(), p.Y()) for p in map(pc.Value, t_all[1::2].tolist())])
         err = float((np.abs(got - uv_all[1::2]) * scale).max())

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from splintcad import hubs, solid
-from splintcad.hub_faces import FIT_ERROR_MM, NotDirect, _Curve, _fit, _pieces, _sphere_frame, _Surface
+from splintcad.hub_faces import (FIT_ERROR_MM, MAX_SPAN_SPLITS, NotDirect, _Curve, _fit, _fit_occt, _pieces,
+                                 _sphere_frame, _Surface)
 from splintcad.solid import build_solid, prepare_bars
 from splintcad.synthetic import cylinder_lattice
 
@@ -58,9 +59,9 @@ def test_envelope_of_two_bars_is_closed_form():
 
 
 def test_pcurves_are_within_the_fit_error_on_and_between_their_samples():
-    """An ellipse arc on its cylinder takes the one-span Bezier; a long sphere arc near the pole
-    does not, and is fitted by OCCT instead. Both pcurves are within FIT_ERROR_MM of the curve
-    at 1,000 parameters (not just where the fit was checked)."""
+    """An ellipse arc on its cylinder takes one Bezier span; a long sphere arc near the pole
+    takes several, joined end to end, and OCCT's fit (the fallback) fits it too. Every pcurve
+    is within FIT_ERROR_MM of the curve at 1,000 parameters (not just where the fit was checked)."""
     r, c = 2.0, 3.0
     cyl = _Surface(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), r, sphere=False)
     ellipse = _Curve(np.zeros(3), np.array([r, 0, c]), np.array([0, r, 0]))  # on the cylinder, w = c cos t
@@ -69,17 +70,22 @@ def test_pcurves_are_within_the_fit_error_on_and_between_their_samples():
     tilt, alpha = np.radians(12.0), np.radians(11.0)
     n, e1 = np.array([np.sin(tilt), 0, np.cos(tilt)]), np.array([np.cos(tilt), 0, -np.sin(tilt)])
     near_pole = _Curve(2.5 * np.cos(alpha) * n, 2.5 * np.sin(alpha) * e1, 2.5 * np.sin(alpha) * np.cross(n, e1))
-    for curve, surf, (t0, t1), span in [(ellipse, cyl, (-1.2, 1.4), 1), (near_pole, sph, (2.2, 4.0), None)]:
-        pc, _ = _fit(curve, t0, t1, surf, -np.pi)
+    cases = [(_fit, ellipse, cyl, (-1.2, 1.4)), (_fit, near_pole, sph, (2.2, 4.0)),
+             (_fit_occt, near_pole, sph, (2.2, 4.0))]
+    for fit, curve, surf, (t0, t1) in cases:
+        pc, uv = fit(curve, t0, t1, surf, -np.pi)
         t = np.linspace(t0, t1, 1000)
         got = np.array([(p.X(), p.Y()) for p in map(pc.Value, t.tolist())])
         want = surf.uv(curve(t), got[0, 0] - 1e-6)
         scale = np.array([surf.radius, surf.radius if surf.sphere else 1.0])
         assert (np.abs(got - want) * scale).max() <= FIT_ERROR_MM
-        if span:
-            assert (pc.Degree(), pc.NbKnots()) == (8, 2)
-        else:
-            assert pc.NbKnots() > 2
+        assert np.abs(uv[[0, -1]] - want[[0, -1]]).max() < 1e-9  # the samples run end to end
+        if fit is _fit:
+            assert pc.Degree() == 8
+            mults = [pc.Multiplicity(i) for i in range(1, pc.NbKnots() + 1)]
+            assert mults[0] == mults[-1] == 9 and set(mults[1:-1]) <= {8}
+    assert _fit(ellipse, -1.2, 1.4, cyl, -np.pi)[0].NbKnots() == 2
+    assert 2 < _fit(near_pole, 2.2, 4.0, sph, -np.pi)[0].NbKnots() <= 2 ** MAX_SPAN_SPLITS + 1
 
 
 def test_bars_of_different_radius_are_left_to_the_fuse():
