@@ -664,24 +664,25 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
     """
     import time
 
-    t = time.perf_counter()
-    cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
-    label = plan_clusters(bars, cut, tilt=tilt)
-    order = np.argsort(label, kind="stable")
-    clusters = list(np.split(order, np.cumsum(np.bincount(label))[:-1]))
-    single = np.array([len(c) == 1 and direct for c in clusters])
-    sizes = np.bincount(label)
-    timing = {"clusters": len(clusters), "cluster_nodes": int(sizes[sizes > 1].sum()),
-              "tilted_cuts": int((tilt != 0).any(axis=1).sum()),
-              "largest_cluster": int(sizes.max()), "plan_s": round(time.perf_counter() - t, 2)}
+    # The pool first: one worker computes the mesh union while this process plans.
     pool = _solid.worker_pool(bars, workers)
 
     def run(fn, jobs):
         return map(fn, jobs) if pool is None else pool.map(fn, jobs, chunksize=1)
 
     try:
-        t = time.perf_counter()
         mesh_future = None if pool is None else pool.submit(_solid.mesh_union_volume)
+        t = time.perf_counter()
+        cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
+        label = plan_clusters(bars, cut, tilt=tilt)
+        order = np.argsort(label, kind="stable")
+        clusters = list(np.split(order, np.cumsum(np.bincount(label))[:-1]))
+        single = np.array([len(c) == 1 and direct for c in clusters])
+        sizes = np.bincount(label)
+        timing = {"clusters": len(clusters), "cluster_nodes": int(sizes[sizes > 1].sum()),
+                  "tilted_cuts": int((tilt != 0).any(axis=1).sum()),
+                  "largest_cluster": int(sizes.max()), "plan_s": round(time.perf_counter() - t, 2)}
+        t = time.perf_counter()
         # Largest clusters first, so a big one does not finish last alone (a fixed order: deterministic).
         fused = sorted(np.nonzero(~single)[0].tolist(), key=lambda c: -len(clusters[c]))
         fused_done = run(run_cluster, [(clusters[c], cut, direct, tilt) for c in fused])
