@@ -375,6 +375,40 @@ def _fit_occt(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
         n = 2 * n - 1
 
 
+def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_Surface],
+             u_lo: np.ndarray | None) -> list:
+    """:func:`_fit` of many curves, their first Bezier span tried in one numpy pass (per curve this
+    took about 100 us of small-array overhead); the misses go through :func:`_fit`. ``u_lo`` None:
+    each curve's u is taken where its middle lies in [0, 2 pi) (a sphere arc that does not cross
+    the seam). Returns (pcurve, samples) per curve."""
+    if not curves:
+        return []
+    t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0.0, 1.0, 33)
+    t[:, -1] = t1
+    pts = (np.stack([c.centre for c in curves])[:, None] + np.cos(t)[..., None] * np.stack([c.p for c in curves])[:, None]
+           + np.sin(t)[..., None] * np.stack([c.q for c in curves])[:, None])
+    q = pts - np.stack([f.centre for f in surfs])[:, None]
+    u = np.arctan2(np.einsum("nij,nj->ni", q, np.stack([f.y for f in surfs])),
+                   np.einsum("nij,nj->ni", q, np.stack([f.x for f in surfs])))
+    u[:, 1:] -= _TWO_PI * np.cumsum(np.round(np.diff(u, axis=1) / _TWO_PI), axis=1)  # unwrapped
+    if u_lo is None:
+        u += (np.mod(u[:, 16], _TWO_PI) - u[:, 16])[:, None]
+    else:
+        u += _TWO_PI * np.ceil((u_lo - u[:, 0]) / _TWO_PI)[:, None]
+    radius = np.array([f.radius for f in surfs])
+    sphere = np.array([f.sphere for f in surfs])
+    w = np.einsum("nij,nj->ni", q, np.stack([f.z for f in surfs]))
+    v = np.where(sphere[:, None], np.arcsin(np.clip(w / radius[:, None], -1.0, 1.0)), w)
+    uv_all = np.stack([u, v], axis=2)
+    ends = uv_all[:, [0, -1]]
+    inner = np.einsum("ij,njk->nik", _BEZ_INNER, uv_all[:, ::2] - np.einsum("ij,njk->nik", _BEZ_ALL[::2, [0, -1]], ends))
+    poles = np.concatenate([ends[:, :1], inner, ends[:, 1:]], axis=1)
+    scale = np.stack([radius, np.where(sphere, radius, 1.0)], axis=1)  # mm per unit of u, v (at most)
+    err = (np.abs(np.einsum("ij,njk->nik", _BEZ_ALL, poles) - uv_all) * scale[:, None]).max(axis=(1, 2))
+    return [(_spline([(poles[i], t0[i], t1[i])]), uv_all[i, ::2]) if err[i] <= FIT_ERROR_MM
+            else _fit(curves[i], t0[i], t1[i], surfs[i], uv_all[i, 0, 0] - 1e-9) for i in range(len(curves))]
+
+
 def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
     """Pole and seam directions of the node's sphere, and whether the seam lies inside the caps.
 
@@ -632,6 +666,7 @@ class _Hub:
         """Per bar, its envelope's edges in increasing u (edge, forward); and the sphere's circle arcs
         (edge, curve, u0, u1, walked forward by the sphere)."""
         hb, c, r, h = self.hb, self.c, self.r, self.h
+        self._fit_ellipses()
         edges: dict[tuple, tuple[TopoDS_Edge, int]] = {}  # an ellipse arc made from one bar, for the other
         bottoms, arcs = [], []
         for k in range(self.m):
@@ -660,18 +695,40 @@ class _Hub:
             raise NotDirect(f"{len(edges)} ellipse arcs were found from one bar only")
         return bottoms, arcs
 
+    def _fit_ellipses(self) -> None:
+        """The curve, parameter range and pcurve on bar k of every ellipse arc :meth:`envelope_edges`
+        makes from bar k (the first of its two bars to meet it), fitted in one batch."""
+        made, seen = [], set()
+        for k in range(self.m):
+            for u0, u1, j in self.pieces[k]:
+                if j == _H:
+                    continue
+                va, vb = self.vertex_at(k, u0), self.vertex_at(k, u1)
+                key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
+                if key in seen:
+                    seen.remove(key)
+                else:
+                    seen.add(key)
+                    made.append((k, j, u0, u1))
+        curves, t0s, t1s = [], [], []
+        for k, j, u0, u1 in made:
+            uk = self.ub[k, j]
+            xk = np.cos(uk) * self.seam[k] + np.sin(uk) * self.y[k]
+            yk = -np.sin(uk) * self.seam[k] + np.cos(uk) * self.y[k]
+            # In bar k's frame: parameter t = u - u_kj, outward distance c_kj cos t.
+            curves.append(_Curve(self.c, self.r * xk + self.cb[k, j] * self.a[k], self.r * yk))
+            # OCCT keeps a periodic curve's edge range in [0, 2 pi); so must the pcurves.
+            t0s.append(float(np.mod(u0 - uk, _TWO_PI)))
+            t1s.append(t0s[-1] + (u1 - u0))
+        # Its u is t + u0 - t0.
+        fits = _fit_all(curves, np.array(t0s), np.array(t1s), [self.surfaces[k] for k, _, _, _ in made],
+                        np.array([u0 for _, _, u0, _ in made]) - 1e-9)
+        self._ellipses = {m: (curve, t0, t1, pc) for m, curve, t0, t1, (pc, _) in zip(made, curves, t0s, t1s, fits)}
+
     def _ellipse_edge(self, k: int, j: int, u0: float, u1: float, va: int, vb: int) -> TopoDS_Edge:
         """The arc u0..u1 of bar j's ellipse on bar k, with its pcurves on both bars."""
-        uk = self.ub[k, j]
-        xk = np.cos(uk) * self.seam[k] + np.sin(uk) * self.y[k]
-        yk = -np.sin(uk) * self.seam[k] + np.cos(uk) * self.y[k]
-        # In bar k's frame: parameter t = u - u_kj, outward distance c_kj cos t.
-        curve = _Curve(self.c, self.r * xk + self.cb[k, j] * self.a[k], self.r * yk)
-        # OCCT keeps a periodic curve's edge range in [0, 2 pi); so must the pcurves.
-        t0 = float(np.mod(u0 - uk, _TWO_PI))
-        t1 = t0 + (u1 - u0)
+        curve, t0, t1, pc_k = self._ellipses[(k, j, u0, u1)]
         e = self.hb.edge(curve.geom, t0, t1, va, vb)
-        pc_k = _fit(curve, t0, t1, self.surfaces[k], u0 - 1e-9)[0]  # its u is t + u0 - t0
         self.hb.pcurve(e, pc_k, self.surfaces[k])
         uj0 = [p[0] for p in self.pieces[j]
                if p[2] == k and {self.vertex_at(j, p[0]), self.vertex_at(j, p[1])} == {va, vb}]
@@ -740,10 +797,10 @@ class _Hub:
         """The sphere's faces: the circle arcs, plus (when the seam crosses a face) the seam's stretches
         in the face and the south pole's degenerate edge, chained in the (u, v) plane, face on the left."""
         sph, uses = self.sph, []
-        for e, curve, u0, u1, forward in arcs:
-            rough = sph.uv(curve(np.linspace(u0, u1, 33)), 0.0)[:, 0]  # continuous u
-            shift = np.mod(rough[16], _TWO_PI) - rough[16]  # no arc crosses the seam inside: its middle fixes u
-            pc, uv = _fit(curve, u0, u1, sph, rough[0] + shift - 1e-9)
+        # No arc crosses the seam inside: its middle fixes its u.
+        fits = _fit_all([a[1] for a in arcs], np.array([a[2] for a in arcs]), np.array([a[3] for a in arcs]),
+                        [sph] * len(arcs), None)
+        for (e, curve, u0, u1, forward), (pc, uv) in zip(arcs, fits):
             if uv[:, 0].min() < -1e-9 or uv[:, 0].max() > _TWO_PI + 1e-9:
                 raise NotDirect("a sphere arc crosses the seam")
             self.hb.pcurve(e, pc, sph)
