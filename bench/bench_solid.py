@@ -87,11 +87,11 @@ def main() -> None:
 
 
 def _route(route: dict) -> str:
-    """The hubs route's counts (where its time goes: hubs in clusters are fused), empty for the tree."""
+    """The hubs route's counts (where its time goes: clusters need OCCT's fuse), empty for the tree."""
     if "clusters" not in route:
         return ""
     return (f"; one-node hubs built directly {route['direct_hubs']}, nodes in clusters {route['cluster_nodes']}, "
-            f"largest cluster {route['largest_cluster']}")
+            f"largest cluster {route['largest_cluster']}, clusters as split hub faces {route['union_clusters']}")
 
 
 if __name__ == "__main__":

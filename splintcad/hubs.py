@@ -83,6 +83,7 @@ from scipy.spatial import cKDTree
 
 from . import solid as _solid
 from .errors import StageError
+from .cluster_union import HubRegion, union_faces
 from .hub_faces import NotDirect, _bumps, _envelope_value, hub_faces
 
 CLEARANCE_MM = 0.05
@@ -471,6 +472,34 @@ def _cluster_solids(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
     return shapes, direct
 
 
+def _cluster_union(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
+                   tilt: np.ndarray | None = None) -> tuple[list, list, int]:
+    """The cluster's union as faces, every hub built directly and left open at its cuts
+    (:func:`splintcad.cluster_union.union_faces`): the kept faces, the disks closing the bars that
+    leave the cluster, and the pieces they make. A bar neither end can carry joins as a cylinder
+    of its own. Raises NotDirect where a hub cannot be built directly."""
+    g = _geometry(bars)
+    owner = _owners(bars, nodes)
+    hubs, cut_edges = [], []
+    for k in np.nonzero(owner == LOOSE)[0].tolist():  # a cylinder of its own, from trim to trim
+        start, end = _piece(bars, k, -1, cut, whole=True, solid=False)[1]
+        d, r = g["d"][k], float(bars.bar_radius[k])
+        faces = _solid.subshapes(_cylinder(start, d, g["seam"][k], r, 0.0, float(np.linalg.norm(end - start))),
+                                 TopAbs_FACE)
+        hubs.append((faces, HubRegion(start, 0.0, d[None], r, d[None], np.array([d @ end]))))
+    for v in nodes.tolist():
+        faces, cuts, sign = _direct_hub(bars, v, cut, owner, tilt)
+        ks, _, v_cut, _, tilts = _hub_bars(bars, v, cut, owner, tilt)
+        d, seam, r, c = g["d"][ks], g["seam"][ks], float(bars.bar_radius[ks[0]]), bars.nodes[v]
+        # Each piece ends at its cut plane (see _piece), or a whole bar at its far trim.
+        normal = r * d - tilts[:, :1] * seam - tilts[:, 1:] * np.cross(d, seam)
+        normal *= (sign / np.linalg.norm(normal, axis=1))[:, None]
+        offset = np.einsum("ij,ij->i", normal, c + v_cut[:, None] * d)
+        hubs.append((faces, HubRegion(c, float(bars.node_radius[v]), sign[:, None] * d, r, normal, offset)))
+        cut_edges += [(e, bool(s > 0)) for e, s, k in zip(cuts, sign, ks.tolist()) if owner[k] == CUT]
+    return union_faces(hubs, cut_edges)
+
+
 def _hub_solid(faces: list, cuts: list, sign: np.ndarray) -> TopoDS_Shape:
     """A directly built hub closed with planar disks on its cut edges (shared edges, no sewing)."""
     builder, shell = BRep_Builder(), TopoDS_Shell()
@@ -502,11 +531,12 @@ def _is_disk(face) -> bool:
     return bool(conics) and bool(np.ptp(np.array(conics), axis=0).max() < 1e-7)
 
 
-def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float]:
-    """Worker: fuse one cluster (its nodes, every bar's cut, whether to fuse it from direct hubs, and
-    every bar's cut tilt or None) and check it; return (BRep text, volume mm^3, mesh-union volume
-    mm^3, directly built hubs in it, the volume mm^3 its faces other than the cut disks add to the
-    sewn solid, see :func:`face_volume`)."""
+def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float, str]:
+    """Worker: fuse one cluster (its nodes, every bar's cut, whether to build it from direct hubs, and
+    every bar's cut tilt or None) and check it; return (BRep text of its faces, volume mm^3,
+    mesh-union volume mm^3, directly built hubs in it, the volume mm^3 its faces other than the
+    cut disks add to the sewn solid (see :func:`face_volume`), the way it was built: ``"faces"``
+    (:func:`_cluster_union`), ``"from_hubs"``, ``"batched"`` or ``"one_by_one"``)."""
     bars = _solid._BARS
     assert bars is not None
     nodes, cuts, direct, tilt = job
@@ -541,11 +571,28 @@ def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float]:
             shape = _solid._fuse([shape, nxt])
         return shape, 0
 
-    # The direct hubs fused (about 3x faster than the primitives); else one batched fuse of the
+    def from_faces() -> tuple[bytes, float, float, int, float, str]:
+        kept, disks, found = _cluster_union(bars, nodes, cuts, tilt)
+        contribution = face_volume(kept)
+        vol = contribution + face_volume(disks)
+        if found != pieces or abs(vol - mv) > _solid.VOLUME_TOLERANCE * mv:
+            raise StageError(f"{found} pieces ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3")
+        comp, builder = TopoDS_Compound(), BRep_Builder()
+        builder.MakeCompound(comp)
+        for f in kept:
+            builder.Add(comp, f)
+        return _solid._to_brep(comp), vol, mv, len(nodes), contribution, "faces"
+
+    problems = []
+    if direct:  # the hubs' faces split where they cross (no solids): 30 % faster than fusing them
+        try:
+            return from_faces()
+        except (NotDirect, StageError) as exc:
+            problems.append(f"hub faces: {exc}")
+    # Then the direct hubs fused (about 3x faster than the primitives); else one batched fuse of the
     # primitives; else, for a multi-node cluster (the faithful wrist lattice once gave 37 solids for
     # 45 primitives batched), one primitive at a time. A single hub has no third way.
     ways = ([from_hubs] if direct else []) + [batched] + ([one_by_one] if len(nodes) > 1 else [])
-    problems = []
     for way in ways:
         try:
             shape, n = way()
@@ -554,7 +601,7 @@ def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float]:
             continue
         why, vol, disks = problem(shape)
         if why is None:
-            return _solid._to_brep(shape), vol, mv, n, vol - face_volume(disks)
+            return _solid._to_brep(shape), vol, mv, n, vol - face_volume(disks), way.__name__
         problems.append(why)
     raise StageError(f"hub of nodes {nodes.tolist()}: " + "; ".join(problems))
 
@@ -693,6 +740,7 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
         timing["direct_hubs"] = len(nodes) - len(refused)
         parts = list(fused_done) + list(run(run_cluster, [(np.array([n]), cut, False, tilt) for n in refused]))
         timing["cluster_direct_hubs"] = sum(p[3] for p in parts)
+        timing["union_clusters"] = sum(p[5] == "faces" for p in parts)
         mesh = _solid.mesh_union_volume() if mesh_future is None else mesh_future.result()
         timing["hubs_s"] = round(time.perf_counter() - t, 2)
     finally:

@@ -118,22 +118,61 @@ def tight():
     return bars, hubs.plan_cuts(bars), np.arange(len(bars.nodes))
 
 
-def test_a_tight_cluster_is_fused_from_direct_hubs(tight):
-    """The tight lattice is one cluster. Fused from directly built hubs (each bar carried whole by one
-    end), it is the same valid solid as the fuse of its primitives, and the same BRep text every time."""
+def _no_union(*args):
+    raise NotDirect("the split hub faces are not wanted here")
+
+
+def test_a_tight_cluster_is_built_from_its_hubs_faces(tight):
+    """The tight lattice is one cluster, each bar carried whole by one end. Its directly built hubs'
+    faces, split where they cross and kept outside the other hubs, close into one valid solid with
+    the volume of the fuse of its primitives; the same BRep text every time."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeSolid, BRepBuilderAPI_Sewing
+    from OCP.TopAbs import TopAbs_FACE, TopAbs_SHELL
+
     bars, cut, nodes = tight
     label = hubs.plan_clusters(bars, cut)
     assert np.isnan(cut).all() and (label == 0).all()
     owner = hubs._owners(bars, nodes)
     assert (owner >= 0).all()  # every bar carried by one of its ends
-    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True, None))
-    _, fused_vol, _, none, _ = hubs.run_cluster((nodes, cut, False, None))
-    assert none == 0 and direct == len(nodes)
+    text, vol, mesh_vol, direct, contribution, way = hubs.run_cluster((nodes, cut, True, None))
+    _, fused_vol, _, none, _, fused_way = hubs.run_cluster((nodes, cut, False, None))
+    assert (way, fused_way, direct, none) == ("faces", "batched", len(nodes), 0)
+    assert vol == contribution  # no bar leaves the cluster: no cut disks
+    assert vol == pytest.approx(fused_vol, rel=1e-6) and vol == pytest.approx(mesh_vol, rel=1e-3)
+    sew = BRepBuilderAPI_Sewing(hubs.SEW_TOLERANCE_MM)
+    for f in solid.subshapes(solid._from_brep(text), TopAbs_FACE):
+        sew.Add(f)
+    sew.Perform()
+    assert sew.NbFreeEdges() == 0 and sew.NbMultipleEdges() == 0
+    shells = solid.subshapes(sew.SewedShape(), TopAbs_SHELL)
+    closed = BRepBuilderAPI_MakeSolid(shells[0]).Solid()
+    assert len(shells) == 1 and solid.is_valid(closed)
+    assert abs(solid.volume_and_centre(closed)[0]) == pytest.approx(vol, rel=1e-6)
+    assert hubs.run_cluster((nodes, cut, True, None))[0] == text  # deterministic
+
+
+def test_a_tight_cluster_is_fused_from_direct_hubs(tight, monkeypatch):
+    """Without the split faces, the cluster's directly built hubs are fused: the same valid solid as
+    the fuse of its primitives."""
+    bars, cut, nodes = tight
+    monkeypatch.setattr(hubs, "_cluster_union", _no_union)
+    text, vol, mesh_vol, direct, _, way = hubs.run_cluster((nodes, cut, True, None))
+    _, fused_vol, _, none, _, _ = hubs.run_cluster((nodes, cut, False, None))
+    assert way == "from_hubs" and none == 0 and direct == len(nodes)
     shape = solid._from_brep(text)
     assert solid.is_valid(shape) and len(solid.solids_of(shape)) == 1
     assert vol == pytest.approx(fused_vol, rel=1e-6)
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
-    assert hubs.run_cluster((nodes, cut, True, None))[0] == text  # deterministic
+
+
+def test_a_cluster_whose_split_faces_are_wrong_is_fused(tight, monkeypatch):
+    """The split faces are checked: with a hub left out, the kept faces no longer close (or the
+    volume misses), and the cluster is fused from its hubs instead."""
+    _, cut, nodes = tight
+    real = hubs.union_faces
+    monkeypatch.setattr(hubs, "union_faces", lambda hub_list, cut_edges: real(hub_list[1:], cut_edges))
+    *_, way = hubs.run_cluster((nodes, cut, True, None))
+    assert way == "from_hubs"
 
 
 def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(tight, monkeypatch):
@@ -146,9 +185,10 @@ def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(tight, monke
         solids, direct = real(*args)
         return solids[1:], direct
 
+    monkeypatch.setattr(hubs, "_cluster_union", _no_union)
     monkeypatch.setattr(hubs, "_cluster_solids", one_hub_left_out)
-    text, vol, mesh_vol, direct, _ = hubs.run_cluster((nodes, cut, True, None))
-    assert direct == 0  # the primitives' fuse was kept
+    text, vol, mesh_vol, direct, _, way = hubs.run_cluster((nodes, cut, True, None))
+    assert direct == 0 and way == "batched"  # the primitives' fuse was kept
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
 
 

@@ -88,8 +88,10 @@ def test_tangent_node_radius_is_refused():
 def test_paper_draft_lattice():
     lattice = read_lattice(DATA / "wrist_draft_lattice.obj")
     res = build_solid(lattice)
-    assert res.valid and res.solids == 1
+    assert res.valid and res.solids == 1 and not res.attempts
     assert abs(res.volume_error) < 0.01
+    # Every cluster (one has a bar neither end can carry) is built as split hub faces, no fuse.
+    assert res.route["union_clusters"] == _multi_node_clusters(res.bars) > 10
     # 691 bars after merging 12 short edges of the draft (7 node groups).
     assert len(res.bars.edges) < len(lattice.edges)
     assert res.bars.merged_groups
@@ -287,6 +289,7 @@ def test_tilted_cuts_are_clear_of_their_neighbours():
     res = build_solid(bars, method="hubs")
     assert res.valid and res.solids == 1 and res.part.is_valid and not res.attempts
     assert res.route["tilted_cuts"] == new.sum() and res.route["cluster_nodes"] == after[after > 1].sum()
+    assert res.route["union_clusters"] == (after > 1).sum()  # tilted pieces end at their planes there too
     assert abs(res.volume_error) < 0.002
 
 
@@ -303,3 +306,13 @@ def test_hubs_build_the_faithful_wrist_lattice():
     assert res.valid and res.solids == 1 and res.part.is_valid and not res.attempts
     assert abs(res.volume_error) < 0.01
     assert res.route["tilted_cuts"] > 20 and res.route["cluster_nodes"] < 40  # 49 without tilted cuts
+    assert res.route["union_clusters"] == _multi_node_clusters(res.bars) > 3
+
+
+def _multi_node_clusters(bars) -> int:
+    """How many clusters of more than one node the hubs route plans for ``bars``."""
+    from splintcad.hubs import plan_clusters, plan_cuts, plan_tilted_cuts
+
+    cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
+    sizes = np.bincount(plan_clusters(bars, cut, tilt=tilt))
+    return int((sizes > 1).sum())
