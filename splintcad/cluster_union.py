@@ -4,13 +4,14 @@ A cluster (:mod:`splintcad.hubs`) is a few nodes whose hubs touch each other
 beyond their cut disks. Each hub is still built face by face
 (:mod:`splintcad.hub_faces`) and left open at its cut edges. Fusing the hubs
 as closed solids (``BRepAlgoAPI_Fuse``) made OCCT intersect their closing
-disks too, and then classify every split face against every solid, which was
-a third of the fuse. Here OCCT's general fuse (``BOPAlgo_Builder``) only
-splits the hubs' faces where they cross, and every split face is kept or
-dropped by one point inside it: on the union's boundary exactly when it lies
-outside every *other* hub, which is a sphere and bar pieces (cylinders up to
-their cut planes) tested in closed form. On the paper's draft lattice the 17
-clusters took 3.8 s to fuse and take 2.5 s this way (one core).
+disks too, and then classify every split face against every solid. Here
+OCCT's general fuse (``BOPAlgo_Builder``) only splits the open hubs' faces
+where they cross (40 % less time than that fuse took), and every split face
+is kept or dropped by one point inside it: on the union's boundary exactly
+when it lies outside every *other* hub, which is a sphere and bar pieces
+(cylinders up to their cut planes) tested in closed form. On the paper's
+draft lattice its 17 clusters take 3.9 s this way and took 5.0 s fused as
+closed hubs (one core, hubs built and checked in both).
 
 Checks (a failure raises :class:`~splintcad.errors.StageError`, and the caller
 fuses the cluster the old way): no split face has its point within

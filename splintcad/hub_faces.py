@@ -214,13 +214,14 @@ _BEZ_INNER = np.linalg.pinv(_BEZ_ALL[::2, 1:-1])
 
 
 def _bezier_poles(uv_all: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The poles (9, 2) of one Bezier span of degree 8 fitted to 17 (u, v) samples (the even rows of
-    ``uv_all``, uniform in the curve's parameter) and its errors (u, v units) at all 33 rows, the
-    samples and the points halfway; numpy least squares with one fixed matrix."""
-    uv = uv_all[::2]
-    ends = np.stack([uv[0], uv[-1]])
+    """The poles (..., 9, 2) of Bezier spans of degree 8 fitted to 17 (u, v) samples each (the even
+    rows of ``uv_all`` (..., 33, 2), uniform in the curve's parameter) and their errors (u, v
+    units) at all 33 rows, the samples and the points halfway; numpy least squares with one
+    fixed matrix."""
+    uv = uv_all[..., ::2, :]
+    ends = uv[..., [0, -1], :]
     inner = _BEZ_INNER @ (uv - _BEZ_ALL[::2, [0, -1]] @ ends)
-    poles = np.vstack([uv[:1], inner, uv[-1:]])
+    poles = np.concatenate([ends[..., :1, :], inner, ends[..., 1:, :]], axis=-2)
     return poles, np.abs(_BEZ_ALL @ poles - uv_all)
 
 
@@ -267,13 +268,28 @@ class _Surface:
 
     def uv(self, pts: np.ndarray, u_lo: float) -> np.ndarray:
         """(n, 2) parameters of points on the surface, u continuous and starting in [u_lo, u_lo + 2 pi)."""
-        q = pts - self.centre
-        u = np.arctan2(q @ self.y, q @ self.x)
-        u[1:] -= _TWO_PI * np.cumsum(np.round(np.diff(u) / _TWO_PI))  # unwrapped
-        u += _TWO_PI * np.ceil((u_lo - u[0]) / _TWO_PI)
-        w = q @ self.z
-        v = np.arcsin(np.clip(w / self.radius, -1.0, 1.0)) if self.sphere else w
-        return np.stack([u, v], axis=1)
+        return _surface_uv(pts - self.centre, self.x, self.y, self.z, self.radius, self.sphere, u_lo)
+
+
+def _surface_uv(q: np.ndarray, x, y, z, radius, sphere, u_lo) -> np.ndarray:
+    """(..., n, 2) parameters of runs of n points q (..., n, 3), taken from their surfaces' centres,
+    on cylinders or spheres with frames x, y, z (..., 3) and radii (...): u continuous along each
+    run and starting in [u_lo, u_lo + 2 pi) (u_lo (...)), or with its middle point's u in
+    [0, 2 pi) where u_lo is None."""
+    def dot(axis):  # q . axis along the last dimension, (..., n)
+        return (q @ axis[..., None])[..., 0]
+
+    u = np.arctan2(dot(y), dot(x))
+    u[..., 1:] -= _TWO_PI * np.cumsum(np.round(np.diff(u, axis=-1) / _TWO_PI), axis=-1)  # unwrapped
+    if u_lo is None:
+        middle = u[..., u.shape[-1] // 2]
+        u += (np.mod(middle, _TWO_PI) - middle)[..., None]
+    else:
+        u += (_TWO_PI * np.ceil((u_lo - u[..., 0]) / _TWO_PI))[..., None]
+    w = dot(z)
+    radius, sphere = np.asarray(radius, float)[..., None], np.asarray(sphere)[..., None]
+    v = np.where(sphere, np.arcsin(np.clip(w / radius, -1.0, 1.0)), w)
+    return np.stack([u, v], axis=-1)
 
 
 class _HubBuilder:
@@ -385,26 +401,15 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
         return []
     t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0.0, 1.0, 33)
     t[:, -1] = t1
-    pts = (np.stack([c.centre for c in curves])[:, None] + np.cos(t)[..., None] * np.stack([c.p for c in curves])[:, None]
-           + np.sin(t)[..., None] * np.stack([c.q for c in curves])[:, None])
-    q = pts - np.stack([f.centre for f in surfs])[:, None]
-    u = np.arctan2(np.einsum("nij,nj->ni", q, np.stack([f.y for f in surfs])),
-                   np.einsum("nij,nj->ni", q, np.stack([f.x for f in surfs])))
-    u[:, 1:] -= _TWO_PI * np.cumsum(np.round(np.diff(u, axis=1) / _TWO_PI), axis=1)  # unwrapped
-    if u_lo is None:
-        u += (np.mod(u[:, 16], _TWO_PI) - u[:, 16])[:, None]
-    else:
-        u += _TWO_PI * np.ceil((u_lo - u[:, 0]) / _TWO_PI)[:, None]
+    centre, p, q = (np.stack([getattr(c, a) for c in curves]) for a in ("centre", "p", "q"))
+    pts = centre[:, None] + np.cos(t)[..., None] * p[:, None] + np.sin(t)[..., None] * q[:, None]
+    x, y, z, origin = (np.stack([getattr(f, a) for f in surfs]) for a in ("x", "y", "z", "centre"))
     radius = np.array([f.radius for f in surfs])
     sphere = np.array([f.sphere for f in surfs])
-    w = np.einsum("nij,nj->ni", q, np.stack([f.z for f in surfs]))
-    v = np.where(sphere[:, None], np.arcsin(np.clip(w / radius[:, None], -1.0, 1.0)), w)
-    uv_all = np.stack([u, v], axis=2)
-    ends = uv_all[:, [0, -1]]
-    inner = np.einsum("ij,njk->nik", _BEZ_INNER, uv_all[:, ::2] - np.einsum("ij,njk->nik", _BEZ_ALL[::2, [0, -1]], ends))
-    poles = np.concatenate([ends[:, :1], inner, ends[:, 1:]], axis=1)
+    uv_all = _surface_uv(pts - origin[:, None], x, y, z, radius, sphere, u_lo)
+    poles, err_uv = _bezier_poles(uv_all)
     scale = np.stack([radius, np.where(sphere, radius, 1.0)], axis=1)  # mm per unit of u, v (at most)
-    err = (np.abs(np.einsum("ij,njk->nik", _BEZ_ALL, poles) - uv_all) * scale[:, None]).max(axis=(1, 2))
+    err = (err_uv * scale[:, None]).max(axis=(1, 2))
     return [(_spline([(poles[i], t0[i], t1[i])]), uv_all[i, ::2]) if err[i] <= FIT_ERROR_MM
             else _fit(curves[i], t0[i], t1[i], surfs[i], uv_all[i, 0, 0] - 1e-9) for i in range(len(curves))]
 

@@ -34,27 +34,31 @@ Clusters. Pieces of different nodes must touch nowhere but at their shared
 cut disk. Where a lattice is too tight for that (a bar with no clear place to
 cut, a node close to another node's bar), the nodes involved are merged into
 one *cluster* (:func:`plan_clusters`): its bars between its own nodes stay
-whole and it is fused as one piece. The contact test is conservative
+whole and it is built as one piece. The contact test is conservative
 (exact distances between capsules around the bars, plus a clearance).
 
-A cluster is fused from direct hubs, not from primitives. Each bar between
+A cluster is built from direct hubs, not from primitives. Each bar between
 two of its nodes is carried whole by the hub of one end (:func:`_owners`),
 from that end's envelope to its trim inside the other end's sphere, so every
-node's hub is still a one-node hub and is built face by face; OCCT then only
-has to fuse the hubs with each other, not every sphere and bar pair of every
-node. The whole bar's cylinder is *located at its far node*, so its curves
-with that node's sphere and bars are again exact circles and ellipses. On the
-paper's draft (15 clusters, 131 nodes) this fuses the clusters in 11.5 s
-instead of 28-30 s (one core). A hub that hub_faces refuses joins the fuse as
-its primitives, and a bar neither end can carry as a cylinder of its own.
+node's hub is still a one-node hub and is built face by face. The whole bar's
+cylinder is *located at its far node*, so its curves with that node's sphere
+and bars are again exact circles and ellipses. OCCT then only splits the
+hubs' faces where they cross, and the split faces outside every other hub are
+kept (:mod:`splintcad.cluster_union`; a bar neither end can carry joins as a
+cylinder of its own). On the paper's draft (17 clusters, 81 nodes) that takes
+3.9 s on one core, checks included, where fusing the hubs closed into solids
+took 5.0 s and fusing the primitives 19 s. Should that fail, the hubs
+closed with their cut disks are fused (a hub that hub_faces refuses joining as
+its primitives), then the primitives, batched and one at a time.
 
-Every cluster is checked: one solid per mesh-union piece, volume within 0.2 % of
-the mesh union of the same primitives, and exactly one planar face, a whole
-circle or ellipse, per cut bar. A cluster that fails is fused again from its primitives
-(batched, then one at a time). Directly built one-node hubs are covered by the
-final checks of the whole solid. A failure raises
-:class:`~splintcad.errors.StageError`, and build_solid falls back to fusing
-every hub, then to its bisection tree.
+Every cluster is checked. Split faces: no cut edge split, every edge used
+twice once the cut disks close them, one piece per mesh-union piece and the
+volume within 0.2 % of the mesh union of the same primitives. A fused cluster:
+one solid per mesh-union piece, the same volume check, and exactly one planar
+face, a whole circle or ellipse, per cut bar. A cluster that fails is built the
+next way. Directly built one-node hubs are covered by the final checks of the
+whole solid. A failure raises :class:`~splintcad.errors.StageError`, and
+build_solid falls back to fusing every hub, then to its bisection tree.
 
 The two pieces of a cut bar share one frame (axis, seam direction), so their
 cut circles (or ellipses) are the same curve with the same parameters, which
@@ -82,8 +86,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import solid as _solid
-from .errors import StageError
 from .cluster_union import HubRegion, union_faces
+from .errors import StageError
 from .hub_faces import NotDirect, _bumps, _envelope_value, hub_faces
 
 CLEARANCE_MM = 0.05
@@ -405,7 +409,7 @@ CUT, LOOSE = -1, -2
 
 
 def _owners(bars: _solid.BarSet, nodes: np.ndarray) -> np.ndarray:
-    """(k,) which hub carries each bar when a cluster is fused from direct hubs: ``CUT`` (a piece in
+    """(k,) which hub carries each bar when a cluster is built from direct hubs: ``CUT`` (a piece in
     each end's hub), the node whose hub carries it whole, or ``LOOSE``.
 
     A bar with both ends in the cluster is carried whole, to its far end's
@@ -532,7 +536,7 @@ def _is_disk(face) -> bool:
 
 
 def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float, str]:
-    """Worker: fuse one cluster (its nodes, every bar's cut, whether to build it from direct hubs, and
+    """Worker: build one cluster (its nodes, every bar's cut, whether to build it from direct hubs, and
     every bar's cut tilt or None) and check it; return (BRep text of its faces, volume mm^3,
     mesh-union volume mm^3, directly built hubs in it, the volume mm^3 its faces other than the
     cut disks add to the sewn solid (see :func:`face_volume`), the way it was built: ``"faces"``
@@ -576,7 +580,8 @@ def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float, str]:
         contribution = face_volume(kept)
         vol = contribution + face_volume(disks)
         if found != pieces or abs(vol - mv) > _solid.VOLUME_TOLERANCE * mv:
-            raise StageError(f"{found} pieces ({pieces} expected), volume {vol:.1f} mm3 vs mesh union {mv:.1f} mm3")
+            raise StageError(f"{found} pieces ({pieces} expected), volume {vol:.1f} mm3 vs mesh union "
+                             f"{mv:.1f} mm3")
         comp, builder = TopoDS_Compound(), BRep_Builder()
         builder.MakeCompound(comp)
         for f in kept:
@@ -584,12 +589,12 @@ def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float, str]:
         return _solid._to_brep(comp), vol, mv, len(nodes), contribution, "faces"
 
     problems = []
-    if direct:  # the hubs' faces split where they cross (no solids): 30 % faster than fusing them
+    if direct:  # the hubs' faces split where they cross, no solids: a fifth faster than fusing them closed
         try:
             return from_faces()
         except (NotDirect, StageError) as exc:
             problems.append(f"hub faces: {exc}")
-    # Then the direct hubs fused (about 3x faster than the primitives); else one batched fuse of the
+    # Then the direct hubs fused (3.7x faster than the primitives on the draft); else one batched fuse of the
     # primitives; else, for a multi-node cluster (the faithful wrist lattice once gave 37 solids for
     # 45 primitives batched), one primitive at a time. A single hub has no third way.
     ways = ([from_hubs] if direct else []) + [batched] + ([one_by_one] if len(nodes) > 1 else [])

@@ -15,11 +15,12 @@ sphere; the union of all of them is the splint. Routes:
     closed-form intersection curves (:mod:`splintcad.hub_faces`, about 10 ms, no
     boolean at all); nodes too close to be kept apart form a cluster, whose
     hubs are built the same way (each bar inside it carried whole by one end)
-    and then fused with each other in worker processes. On the lattice our
-    optimiser makes of the paper's draft the hubs take 3.8-4.6 s against the
-    tree's 47 s (2.0-2.2x a manifold3d union of the same bars), on the draft
-    itself 6.8-7.6 s (3.6-3.8x) against 47 s, and on our faithful-optimised
-    wrist lattice 5.0-5.2 s (2.6-2.7x), where all three tree attempts broke
+    and then split where they cross by OCCT's general fuse
+    (:mod:`splintcad.cluster_union`), in worker processes. On the lattice our
+    optimiser makes of the paper's draft the hubs take 3.3-3.5 s against the
+    tree's 47 s (1.7-1.8x a manifold3d union of the same bars), on the draft
+    itself 5.5-5.7 s (2.4-2.7x) against 47 s, and on our faithful-optimised
+    wrist lattice 4.2-4.4 s (2.0-2.1x), where all three tree attempts broke
     (7 to 14 solids). Should the directly built hubs fail the final checks,
     every hub is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
