@@ -709,10 +709,11 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
     Returns (shape, its volume mm^3 (summed over its faces, :func:`face_volume`), (mesh-union volume mm^3,
     mesh-union pieces), timings).
     With ``direct``, one-node clusters are built face by face
-    (:mod:`splintcad.hub_faces`); the rest, and the hubs that cannot be built
-    directly, are fused. Both run in ``workers`` processes, in a fixed order
-    (deterministic), and one worker computes the mesh union of everything for
-    the final check meanwhile.
+    (:mod:`splintcad.hub_faces`) and larger ones from such hubs' faces split
+    where they cross (:func:`_cluster_union`); what cannot be built so is
+    fused (:func:`run_cluster`). All of it runs in ``workers`` processes, in a
+    fixed order (deterministic), and one worker computes the mesh union of
+    everything for the final check meanwhile.
     """
     import time
 
