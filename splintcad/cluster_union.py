@@ -134,10 +134,10 @@ def union_faces(hubs: list[tuple[list, HubRegion]],
             raise StageError("a cut edge of the cluster is split: the cluster plan missed a contact")
         disk = BRepBuilderAPI_MakeFace(BRepBuilderAPI_MakeWire(edge).Wire(), True).Face()
         disks.append(disk if along else TopoDS.Face_s(disk.Reversed()))
-    return kept, disks, _pieces(kept + disks)
+    return kept, disks, _closed_pieces(kept + disks)
 
 
-def _pieces(faces: list) -> int:
+def _closed_pieces(faces: list) -> int:
     """Connected pieces of faces that use every edge exactly twice (else StageError); a pole's
     degenerate edge is used once."""
     comp = _compound(faces)

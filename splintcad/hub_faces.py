@@ -32,10 +32,10 @@ Every edge is made once and shared by its two faces, with a parameter curve
 seams; elsewhere B-splines fitted to ``FIT_ERROR_MM`` (checked between the
 samples): Bezier spans of degree 8, one where that is close enough (87-91 % of
 the one-node hubs' pcurves on the wrist lattices, 68-74 % in their tight
-clusters), else halved where they miss (2 to 18 spans); OCCT's approximation
-only where 32 spans would not do (1 pcurve of 10,000 there). Bar j's ellipse
-pcurve is bar k's under an exact affine map. Edge and vertex tolerance is
-``TOLERANCE_MM``.
+clusters), else halved where they miss (2 to 13 spans there); OCCT's
+approximation only where that fails (none of the wrist lattices' pcurves).
+Bar j's ellipse pcurve is bar k's under an exact affine map. Edge and vertex
+tolerance is ``TOLERANCE_MM``.
 
 The sphere's frame. Where it can, the sphere's poles and its seam half-circle
 lie inside the bars' caps, so no sphere face touches them and each face is a
@@ -240,8 +240,10 @@ def _spline(spans: list[tuple[np.ndarray, float, float]]):
     return Geom2d_BSplineCurve(arr, knots, mults, BEZIER_DEGREE)
 
 
-MAX_SPAN_SPLITS = 5
-"""How often :func:`_fit` may halve a Bezier span that misses (at most 2^5 = 32 spans)."""
+MAX_SPAN_SPLITS = 8
+"""How often :func:`_fit` may halve a Bezier span that misses. Only spans that miss are halved, so
+a sphere arc passing close to a pole gets many short spans there and few elsewhere; 5 halvings
+left some arcs of tight jittered lattices 2.4e-7 mm off, 8 fit them."""
 
 
 def _mapped(pc, su: float, ou: float, sv: float, ov: float = 0.0):

@@ -481,7 +481,8 @@ def _cluster_union(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
     """The cluster's union as faces, every hub built directly and left open at its cuts
     (:func:`splintcad.cluster_union.union_faces`): the kept faces, the disks closing the bars that
     leave the cluster, and the pieces they make. A bar neither end can carry joins as a cylinder
-    of its own. Raises NotDirect where a hub cannot be built directly."""
+    of its own, a node whose bars its neighbours all carry as a bare sphere. Raises NotDirect where
+    a hub cannot be built directly."""
     g = _geometry(bars)
     owner = _owners(bars, nodes)
     hubs, cut_edges = [], []
@@ -492,9 +493,15 @@ def _cluster_union(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
                                  TopAbs_FACE)
         hubs.append((faces, HubRegion(start, 0.0, d[None], r, d[None], np.array([d @ end]))))
     for v in nodes.tolist():
-        faces, cuts, sign = _direct_hub(bars, v, cut, owner, tilt)
         ks, _, v_cut, _, tilts = _hub_bars(bars, v, cut, owner, tilt)
-        d, seam, r, c = g["d"][ks], g["seam"][ks], float(bars.bar_radius[ks[0]]), bars.nodes[v]
+        c = bars.nodes[v]
+        if not len(ks):  # all its bars carried by its neighbours: a bare sphere
+            none = np.zeros((0, 3))
+            region = HubRegion(c, float(bars.node_radius[v]), none, 0.0, none, np.zeros(0))
+            hubs.append((_solid.subshapes(_sphere(bars, v), TopAbs_FACE), region))
+            continue
+        faces, cuts, sign = _direct_hub(bars, v, cut, owner, tilt)
+        d, seam, r = g["d"][ks], g["seam"][ks], float(bars.bar_radius[ks[0]])
         # Each piece ends at its cut plane (see _piece), or a whole bar at its far trim.
         normal = r * d - tilts[:, :1] * seam - tilts[:, 1:] * np.cross(d, seam)
         normal *= (sign / np.linalg.norm(normal, axis=1))[:, None]

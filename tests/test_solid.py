@@ -293,6 +293,31 @@ def test_tilted_cuts_are_clear_of_their_neighbours():
     assert abs(res.volume_error) < 0.002
 
 
+def test_a_cluster_with_bare_spheres_and_a_loose_bar_is_built_from_split_faces():
+    """A jittered 5 mm patch: one cluster of 16 nodes, two of them left a bare sphere (their
+    neighbours carry all their bars) and one bar neither end can carry. Its split hub faces give
+    the volume of its hubs closed and fused, and the patch builds into one valid solid first time."""
+    from splintcad import hubs, solid
+    from splintcad.hubs import LOOSE, plan_clusters, plan_cuts, plan_tilted_cuts
+
+    bars = prepare_bars(_jittered_patch(seed=3, spacing=5.0))
+    solid._init_worker(bars)
+    cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
+    label = plan_clusters(bars, cut, tilt=tilt)
+    nodes = np.nonzero(label == np.argmax(np.bincount(label)))[0]
+    owner = hubs._owners(bars, nodes)
+    bare = [v for v in nodes.tolist() if not len(hubs._hub_bars(bars, v, cut, owner, tilt)[0])]
+    assert len(nodes) > 10 and bare and (owner == LOOSE).any()
+    text, vol, mesh_vol, direct, _, way = hubs.run_cluster((nodes, cut, True, tilt))
+    fused = solid._fuse(hubs._cluster_solids(bars, nodes, cut, tilt)[0])  # the hubs closed and fused
+    assert (way, direct) == ("faces", len(nodes))
+    assert vol == pytest.approx(solid.volume_and_centre(fused)[0], rel=1e-6)
+    assert vol == pytest.approx(mesh_vol, rel=2e-3)
+    res = build_solid(bars, method="hubs")
+    assert res.valid and res.solids == 1 and not res.attempts and res.route["union_clusters"] >= 1
+    assert abs(res.volume_error) < 0.002
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not (DATA / "wrist_draft_lattice.obj").is_file(), reason="needs ../shared/data")
 def test_hubs_build_the_faithful_wrist_lattice():
