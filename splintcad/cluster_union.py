@@ -6,7 +6,7 @@ beyond their cut disks. Each hub is still built face by face
 as closed solids (``BRepAlgoAPI_Fuse``) made OCCT intersect their closing
 disks too, and then classify every split face against every solid. Here
 OCCT's general fuse (``BOPAlgo_Builder``) only splits the open hubs' faces
-where they cross (40 % less time than that fuse took), and every split face
+where they cross (37 % less time than that fuse took), and every split face
 is kept or dropped by one point inside it: on the union's boundary exactly
 when it lies outside every *other* hub, which is a sphere and bar pieces
 (cylinders up to their cut planes) tested in closed form. On the paper's
