@@ -18,9 +18,9 @@ sphere; the union of all of them is the splint. Routes:
     and then split where they cross by OCCT's general fuse
     (:mod:`splintcad.cluster_union`), in worker processes. On the lattice our
     optimiser makes of the paper's draft the hubs take 3.3-3.5 s against the
-    tree's 47 s (1.7-1.8x a manifold3d union of the same bars), on the draft
-    itself 5.5-5.7 s (2.4-2.7x) against 47 s, and on our faithful-optimised
-    wrist lattice 4.2-4.4 s (2.0-2.1x), where all three tree attempts broke
+    tree's 47 s (1.7-1.9x a manifold3d union of the same bars), on the draft
+    itself 5.3-5.7 s (2.4-2.9x) against 47 s, and on our faithful-optimised
+    wrist lattice 4.1-4.4 s (2.0-2.2x), where all three tree attempts broke
     (7 to 14 solids). Should the directly built hubs fail the final checks,
     every hub is fused instead.
   - **bisection tree**: the primitives sorted by spatial bisection into small
