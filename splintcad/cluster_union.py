@@ -28,17 +28,18 @@ from dataclasses import dataclass
 import numpy as np
 from OCP.BOPAlgo import BOPAlgo_Builder
 from OCP.BOPTools import BOPTools_AlgoTools3D
-from OCP.BRep import BRep_Builder, BRep_Tool
+from OCP.BRep import BRep_Tool
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeWire
 from OCP.gp import gp_Pnt, gp_Pnt2d
 from OCP.IntTools import IntTools_Context
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE
 from OCP.TopExp import TopExp
-from OCP.TopoDS import TopoDS, TopoDS_Compound, TopoDS_Edge
+from OCP.TopoDS import TopoDS, TopoDS_Edge
 from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape, TopTools_ListOfShape
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from . import solid as _solid
 from .errors import StageError
 
 CLASSIFY_TOLERANCE_MM = 1e-6
@@ -81,14 +82,6 @@ class HubRegion:
         return np.maximum(sphere, piece.max(axis=1))
 
 
-def _compound(shapes) -> TopoDS_Compound:
-    comp, builder = TopoDS_Compound(), BRep_Builder()
-    builder.MakeCompound(comp)
-    for s in shapes:
-        builder.Add(comp, s)
-    return comp
-
-
 def _images(op: BOPAlgo_Builder, shape) -> list:
     """What the general fuse made of a shape: its split parts, or itself when it was not split."""
     # A copy, emptied from the front: iterating an OCP list in Python ends in a C++ exception (slow).
@@ -107,7 +100,7 @@ def union_faces(hubs: list[tuple[list, HubRegion]],
     many connected pieces the closed faces make."""
     op = BOPAlgo_Builder()
     for faces, _ in hubs:
-        op.AddArgument(_compound(faces))
+        op.AddArgument(_solid.compound(faces))
     op.Perform()
     if op.HasErrors():
         raise StageError("the general fuse of the cluster's hub faces failed")
@@ -140,7 +133,7 @@ def union_faces(hubs: list[tuple[list, HubRegion]],
 def _closed_pieces(faces: list) -> int:
     """Connected pieces of faces that use every edge exactly twice (else StageError); a pole's
     degenerate edge is used once."""
-    comp = _compound(faces)
+    comp = _solid.compound(faces)
     uses, index = TopTools_IndexedDataMapOfShapeListOfShape(), TopTools_IndexedMapOfShape()
     TopExp.MapShapesAndAncestors_s(comp, TopAbs_EDGE, TopAbs_FACE, uses)
     TopExp.MapShapes_s(comp, TopAbs_FACE, index)

@@ -673,52 +673,48 @@ class _Hub:
         """Per bar, its envelope's edges in increasing u (edge, forward); and the sphere's circle arcs
         (edge, curve, u0, u1, walked forward by the sphere)."""
         hb, c, r, h = self.hb, self.c, self.r, self.h
-        self._fit_ellipses()
-        edges: dict[tuple, tuple[TopoDS_Edge, int]] = {}  # an ellipse arc made from one bar, for the other
+        # First which ellipse arcs to make, each from the first of its two bars to meet it (the
+        # other uses it back), so that their pcurves are fitted in one batch; then the edges.
+        made, open_arcs, steps = [], {}, []  # steps per bar: (u0, u1, va, vb, ellipse arc made or None)
+        for k in range(self.m):
+            steps.append([])
+            for u0, u1, j in self.pieces[k]:
+                va, vb = self.vertex_at(k, u0), self.vertex_at(k, u1)
+                arc = None
+                if j != _H:
+                    key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
+                    if key in open_arcs:
+                        arc = open_arcs.pop(key)
+                    else:
+                        arc = open_arcs[key] = len(made)
+                        made.append((k, j, u0, u1, va, vb))
+                steps[k].append((u0, u1, va, vb, arc))
+        if open_arcs:
+            raise NotDirect(f"{len(open_arcs)} ellipse arcs were found from one bar only")
+        ellipses = [self._ellipse_edge(*m, fit) for m, fit in zip(made, self._fit_ellipses(made))]
         bottoms, arcs = [], []
         for k in range(self.m):
             chain = []
-            for u0, u1, j in self.pieces[k]:
-                va, vb = self.vertex_at(k, u0), self.vertex_at(k, u1)
-                if j == _H:
-                    curve = _Curve(c + h * self.a[k], r * self.seam[k], r * self.y[k])
-                    e = hb.edge(curve.geom, u0, u1, va, vb)
-                    hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, self.sign[k] * h - self.v0[k]), gp_Dir2d(1.0, 0.0)),
-                              self.surfaces[k])
-                    # The sphere walks it the other way round from this bar's face
-                    # (which walks it forward, u0 -> u1, when the bar points away).
-                    arcs.append((e, curve, u0, u1, self.sign[k] < 0))
-                    chain.append((e, True))
+            for u0, u1, va, vb, arc in steps[k]:
+                if arc is not None:  # forward from the bar that made it
+                    chain.append((ellipses[arc], made[arc][4] == va))
                     continue
-                key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
-                if key in edges:
-                    e, first = edges.pop(key)
-                    chain.append((e, first == va))
-                    continue
-                edges[key] = (self._ellipse_edge(k, j, u0, u1, va, vb), va)
-                chain.append((edges[key][0], True))
+                curve = _Curve(c + h * self.a[k], r * self.seam[k], r * self.y[k])
+                e = hb.edge(curve.geom, u0, u1, va, vb)
+                hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, self.sign[k] * h - self.v0[k]), gp_Dir2d(1.0, 0.0)),
+                          self.surfaces[k])
+                # The sphere walks it the other way round from this bar's face
+                # (which walks it forward, u0 -> u1, when the bar points away).
+                arcs.append((e, curve, u0, u1, self.sign[k] < 0))
+                chain.append((e, True))
             bottoms.append(chain)
-        if edges:
-            raise NotDirect(f"{len(edges)} ellipse arcs were found from one bar only")
         return bottoms, arcs
 
-    def _fit_ellipses(self) -> None:
-        """The curve, parameter range and pcurve on bar k of every ellipse arc :meth:`envelope_edges`
-        makes from bar k (the first of its two bars to meet it), fitted in one batch."""
-        made, seen = [], set()
-        for k in range(self.m):
-            for u0, u1, j in self.pieces[k]:
-                if j == _H:
-                    continue
-                va, vb = self.vertex_at(k, u0), self.vertex_at(k, u1)
-                key = (min(k, j), max(k, j), min(va, vb), max(va, vb))
-                if key in seen:
-                    seen.remove(key)
-                else:
-                    seen.add(key)
-                    made.append((k, j, u0, u1))
+    def _fit_ellipses(self, made: list[tuple]) -> list[tuple]:
+        """The curve, parameter range and pcurve on bar k of every ellipse arc (k, j, u0, u1, ...) in
+        ``made``, the pcurves fitted in one batch."""
         curves, t0s, t1s = [], [], []
-        for k, j, u0, u1 in made:
+        for k, j, u0, u1, *_ in made:
             uk = self.ub[k, j]
             xk = np.cos(uk) * self.seam[k] + np.sin(uk) * self.y[k]
             yk = -np.sin(uk) * self.seam[k] + np.cos(uk) * self.y[k]
@@ -728,13 +724,14 @@ class _Hub:
             t0s.append(float(np.mod(u0 - uk, _TWO_PI)))
             t1s.append(t0s[-1] + (u1 - u0))
         # Its u is t + u0 - t0.
-        fits = _fit_all(curves, np.array(t0s), np.array(t1s), [self.surfaces[k] for k, _, _, _ in made],
-                        np.array([u0 for _, _, u0, _ in made]) - 1e-9)
-        self._ellipses = {m: (curve, t0, t1, pc) for m, curve, t0, t1, (pc, _) in zip(made, curves, t0s, t1s, fits)}
+        fits = _fit_all(curves, np.array(t0s), np.array(t1s), [self.surfaces[m[0]] for m in made],
+                        np.array([m[2] for m in made]) - 1e-9)
+        return [(curve, t0, t1, pc) for curve, t0, t1, (pc, _) in zip(curves, t0s, t1s, fits)]
 
-    def _ellipse_edge(self, k: int, j: int, u0: float, u1: float, va: int, vb: int) -> TopoDS_Edge:
-        """The arc u0..u1 of bar j's ellipse on bar k, with its pcurves on both bars."""
-        curve, t0, t1, pc_k = self._ellipses[(k, j, u0, u1)]
+    def _ellipse_edge(self, k: int, j: int, u0: float, u1: float, va: int, vb: int, fit: tuple) -> TopoDS_Edge:
+        """The arc u0..u1 of bar j's ellipse on bar k, with its pcurves on both bars; ``fit`` is its
+        curve, parameter range and pcurve on bar k (:meth:`_fit_ellipses`)."""
+        curve, t0, t1, pc_k = fit
         e = self.hb.edge(curve.geom, t0, t1, va, vb)
         self.hb.pcurve(e, pc_k, self.surfaces[k])
         uj0 = [p[0] for p in self.pieces[j]

@@ -80,7 +80,7 @@ from OCP.BRepPrimAPI import BRepPrimAPI_MakeHalfSpace, BRepPrimAPI_MakeSphere
 from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Plane
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pln, gp_Pnt
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_WIRE
-from OCP.TopoDS import TopoDS_Compound, TopoDS_Shape, TopoDS_Shell
+from OCP.TopoDS import TopoDS_Shape, TopoDS_Shell
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -341,6 +341,13 @@ def _cylinder(centre: np.ndarray, direction: np.ndarray, seam: np.ndarray, radiu
     return BRepBuilderAPI_MakeSolid(prim.Shell()).Solid()
 
 
+def _cut_normals(d: np.ndarray, seam: np.ndarray, r: float, tilt: np.ndarray) -> np.ndarray:
+    """Unit normals (towards the bar's second node) of cut planes tilted by (s, t) on bars along d
+    with seams ``seam`` (rows, or one bar): the plane meets the cylinder at w(u) = v + s cos u + t sin u."""
+    normal = r * d - tilt[..., :1] * seam - tilt[..., 1:] * np.cross(d, seam)
+    return normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+
+
 def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool, solid: bool = True,
            tilt: np.ndarray | None = None):
     """Bar k, whole or its piece at ``node`` (up to its cut, tilted by ``tilt[k]`` if given): as an
@@ -362,8 +369,7 @@ def _piece(bars: _solid.BarSet, k: int, node: int, cut: np.ndarray, whole: bool,
     shape, trim = None, None
     if rho > 0:
         at = bars.nodes[i] + cut[k] * d  # where the plane crosses the axis
-        normal = float(bars.bar_radius[k]) * d - s * seam - t * np.cross(d, seam)  # towards the second node
-        normal /= np.linalg.norm(normal)
+        normal = _cut_normals(d, seam, float(bars.bar_radius[k]), np.array([s, t]))
         into = -normal if node == i else normal
         trim = (into, float(into @ at))
     if solid:
@@ -487,11 +493,10 @@ def _cluster_union(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
     owner = _owners(bars, nodes)
     hubs, cut_edges = [], []
     for k in np.nonzero(owner == LOOSE)[0].tolist():  # a cylinder of its own, from trim to trim
-        start, end = _piece(bars, k, -1, cut, whole=True, solid=False)[1]
-        d, r = g["d"][k], float(bars.bar_radius[k])
-        faces = _solid.subshapes(_cylinder(start, d, g["seam"][k], r, 0.0, float(np.linalg.norm(end - start))),
-                                 TopAbs_FACE)
-        hubs.append((faces, HubRegion(start, 0.0, d[None], r, d[None], np.array([d @ end]))))
+        shape, (start, end), _ = _piece(bars, k, -1, cut, whole=True)
+        d = g["d"][k]
+        region = HubRegion(start, 0.0, d[None], float(bars.bar_radius[k]), d[None], np.array([d @ end]))
+        hubs.append((_solid.subshapes(shape, TopAbs_FACE), region))
     for v in nodes.tolist():
         ks, _, v_cut, _, tilts = _hub_bars(bars, v, cut, owner, tilt)
         c = bars.nodes[v]
@@ -501,10 +506,9 @@ def _cluster_union(bars: _solid.BarSet, nodes: np.ndarray, cut: np.ndarray,
             hubs.append((_solid.subshapes(_sphere(bars, v), TopAbs_FACE), region))
             continue
         faces, cuts, sign = _direct_hub(bars, v, cut, owner, tilt)
-        d, seam, r = g["d"][ks], g["seam"][ks], float(bars.bar_radius[ks[0]])
-        # Each piece ends at its cut plane (see _piece), or a whole bar at its far trim.
-        normal = r * d - tilts[:, :1] * seam - tilts[:, 1:] * np.cross(d, seam)
-        normal *= (sign / np.linalg.norm(normal, axis=1))[:, None]
+        d, r = g["d"][ks], float(bars.bar_radius[ks[0]])
+        # Each piece ends at its cut plane, or a whole bar (no tilt) at its far trim.
+        normal = sign[:, None] * _cut_normals(d, g["seam"][ks], r, tilts)
         offset = np.einsum("ij,ij->i", normal, c + v_cut[:, None] * d)
         hubs.append((faces, HubRegion(c, float(bars.node_radius[v]), sign[:, None] * d, r, normal, offset)))
         cut_edges += [(e, bool(s > 0)) for e, s, k in zip(cuts, sign, ks.tolist()) if owner[k] == CUT]
@@ -589,11 +593,7 @@ def run_cluster(job: tuple) -> tuple[bytes, float, float, int, float, str]:
         if found != pieces or abs(vol - mv) > _solid.VOLUME_TOLERANCE * mv:
             raise StageError(f"{found} pieces ({pieces} expected), volume {vol:.1f} mm3 vs mesh union "
                              f"{mv:.1f} mm3")
-        comp, builder = TopoDS_Compound(), BRep_Builder()
-        builder.MakeCompound(comp)
-        for f in kept:
-            builder.Add(comp, f)
-        return _solid._to_brep(comp), vol, mv, len(nodes), contribution, "faces"
+        return _solid._to_brep(_solid.compound(kept)), vol, mv, len(nodes), contribution, "faces"
 
     problems = []
     if direct:  # the hubs' faces split where they cross, no solids: a fifth faster than fusing them closed
@@ -655,17 +655,14 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> TopoDS_Shape:
     if sew.NbFreeEdges() or sew.NbMultipleEdges():
         raise StageError(f"sewing the hubs left {sew.NbFreeEdges()} free and {sew.NbMultipleEdges()} "
                          "multiple edges")
-    # A compound even for one solid, like a fuse result (build123d's Part wants one).
-    comp = TopoDS_Compound()
-    builder = BRep_Builder()
-    builder.MakeCompound(comp)
+    solids = []
     for shell in _solid.subshapes(sew.SewedShape(), TopAbs_SHELL):
         sol = BRepBuilderAPI_MakeSolid(shell).Solid()
         # Sewing may turn a shell the other way round: orient it so the solid is its inside.
         if not BRepLib.OrientClosedSolid_s(sol):
             raise StageError("a sewn shell does not bound a solid")
-        builder.Add(comp, sol)
-    return comp
+        solids.append(sol)
+    return _solid.compound(solids)  # a compound even for one solid, like a fuse result (build123d's Part wants one)
 
 
 def _direct_hub(bars: _solid.BarSet, node: int, cut: np.ndarray, owner: np.ndarray | None = None,
@@ -692,16 +689,13 @@ def run_direct(job: tuple) -> tuple[bytes, list[int], float]:
     bars = _solid._BARS
     assert bars is not None
     nodes, cut, tilt = job
-    comp, builder = TopoDS_Compound(), BRep_Builder()
-    builder.MakeCompound(comp)
-    refused = []
+    faces, refused = [], []
     for node in nodes.tolist():
         try:
-            for f in _direct_hub(bars, node, cut, tilt=tilt)[0]:
-                builder.Add(comp, f)
+            faces += _direct_hub(bars, node, cut, tilt=tilt)[0]
         except NotDirect:
             refused.append(node)
-    return _solid._to_brep(comp), refused, face_volume(comp)
+    return _solid._to_brep(_solid.compound(faces)), refused, face_volume(faces)
 
 
 DIRECT_BATCH = 8
@@ -735,10 +729,9 @@ def fuse_hubs(bars: _solid.BarSet, workers: int,
         t = time.perf_counter()
         cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
         label = plan_clusters(bars, cut, tilt=tilt)
-        order = np.argsort(label, kind="stable")
-        clusters = list(np.split(order, np.cumsum(np.bincount(label))[:-1]))
-        single = np.array([len(c) == 1 and direct for c in clusters])
         sizes = np.bincount(label)
+        clusters = list(np.split(np.argsort(label, kind="stable"), np.cumsum(sizes)[:-1]))
+        single = np.array([len(c) == 1 and direct for c in clusters])
         timing = {"clusters": len(clusters), "cluster_nodes": int(sizes[sizes > 1].sum()),
                   "tilted_cuts": int((tilt != 0).any(axis=1).sum()),
                   "largest_cluster": int(sizes.max()), "plan_s": round(time.perf_counter() - t, 2)}

@@ -83,7 +83,7 @@ from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
 from OCP.GProp import GProp_GProps
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID, TopAbs_WIRE
 from OCP.TopExp import TopExp_Explorer
-from OCP.TopoDS import TopoDS, TopoDS_Shape
+from OCP.TopoDS import TopoDS, TopoDS_Compound, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -438,6 +438,15 @@ def _from_brep(data: bytes) -> TopoDS_Shape:
 
 _DOWNCAST = {TopAbs_SOLID: TopoDS.Solid_s, TopAbs_SHELL: TopoDS.Shell_s, TopAbs_FACE: TopoDS.Face_s,
              TopAbs_WIRE: TopoDS.Wire_s, TopAbs_EDGE: TopoDS.Edge_s}
+
+
+def compound(shapes) -> TopoDS_Compound:
+    """An OCCT compound of the shapes, in their order."""
+    comp, builder = TopoDS_Compound(), BRep_Builder()
+    builder.MakeCompound(comp)
+    for s in shapes:
+        builder.Add(comp, s)
+    return comp
 
 
 def subshapes(shape: TopoDS_Shape, kind) -> list:

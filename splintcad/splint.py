@@ -295,14 +295,10 @@ def as_part(shape, label: str):
     ``TopoDS_Solid`` reports volume 0 (it sums over a compound's solids).
     """
     import build123d as bd
-    from OCP.BRep import BRep_Builder
-    from OCP.TopoDS import TopoDS_Compound
 
-    comp = TopoDS_Compound()
-    builder = BRep_Builder()
-    builder.MakeCompound(comp)
-    builder.Add(comp, shape)
-    part = bd.Part(comp)
+    from .solid import compound
+
+    part = bd.Part(compound([shape]))
     part.label = label
     return part
 
