@@ -1,8 +1,8 @@
 """Planning figures for the hubs route: how many bars need a tilted cut, and how many nodes end in fused clusters.
 
 A bar without a clear cut joins its two nodes into a cluster
-(:func:`splintcad.hubs.plan_clusters`), and clusters are fused by OCCT, the
-route's one large cost. A bar with no clear perpendicular cut may still have
+(:func:`splintcad.hubs.plan_clusters`), and clusters need OCCT's general fuse,
+the route's one large cost. A bar with no clear perpendicular cut may still have
 a clear tilted one (:func:`splintcad.hubs.plan_tilted_cuts`). This prints, per
 lattice, the bars without a perpendicular cut, how many of them a tilted
 plane cuts, and the nodes in clusters (and the largest cluster) without and
