@@ -70,7 +70,7 @@ def test_placement_frames_lie_in_the_split_plane(setup, angle):
 def test_axial_positions():
     assert axial_positions((0, 100), 1, 10) == pytest.approx([50])
     assert axial_positions((0, 100), 3, 10) == pytest.approx([10, 50, 90])
-    with pytest.raises(ValueError, match="shorter"):
+    with pytest.raises(StageError, match="shorter.*split_angle_deg.*holders_per_side"):
         axial_positions((0, 10), 2, 8)
     with pytest.raises(ValueError, match="holders_per_side"):
         axial_positions((0, 100), 0, 8)

@@ -218,14 +218,16 @@ def axial_positions(t_range: tuple[float, float], count: int, margin_mm: float) 
     """``count`` axial coordinates evenly spaced in ``t_range`` shrunk by ``margin_mm`` at each end.
 
     One holder goes in the middle; more include both shrunk ends. Raises
-    ``ValueError`` when the range is too short to keep the margin.
+    :class:`StageError` (saying what to change) when the range is too short to keep the margin.
     """
     if count < 1:
         raise ValueError(f"holders_per_side must be >= 1, got {count}")
     a, b = t_range[0] + margin_mm, t_range[1] - margin_mm
     if b < a:
-        raise ValueError(f"the split line ({t_range[1] - t_range[0]:.1f} mm along the axis) is shorter "
-                         f"than twice the rim margin ({margin_mm:.1f} mm)")
+        raise StageError(f"the split line ({t_range[1] - t_range[0]:.1f} mm along the axis) is shorter than twice "
+                         f"the rim margin ({margin_mm:.1f} mm): no room for a holder there; change split_angle_deg "
+                         f"(the split line's place round the limb) or holders_per_side, or lengthen the splint "
+                         f"(trim_distal_mm, trim_proximal_mm)")
     if count == 1:
         return np.array([(a + b) / 2])
     return np.linspace(a, b, count)
@@ -378,7 +380,8 @@ def conform(placed: Any, placement: Placement, skin: Any, clearance_mm: float,
     out (:data:`WIDEN_MM` more) until the measured part clears
     ``clearance_mm - tolerance_mm``. Returns the part (build123d, one solid)
     and facts (mm): the underside's lowest and highest local z, the extra
-    offset used, and the measured clearance.
+    offset used, the measured clearance, and ``"fit"`` (the
+    :func:`underside_cylinder` fit, for :func:`embedding`).
     """
     for extra in WIDEN_MM[:max_widen + 1]:
         gx, gy, heights = underside_heights(placement, placed.template, skin, clearance_mm + extra)
@@ -390,7 +393,7 @@ def conform(placed: Any, placement: Placement, skin: Any, clearance_mm: float,
                   "underside_max_z_mm": round(float(heights.max()), 4), "underside_extra_mm": extra,
                   "underside": fit["kind"], "underside_radius_mm": round(fit.get("radius", float("inf")), 3),
                   "underside_gap_mm": round(fit["gap_mm"], 4),
-                  "measured_skin_clearance_mm": round(measured, 4)}
+                  "measured_skin_clearance_mm": round(measured, 4), "fit": fit}
 
 
 def underside_cylinder(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> dict:
@@ -419,6 +422,35 @@ def underside_cylinder(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> dict:
     model = a + b * x + c * y
     lift = float(np.max(z - model))
     return {"kind": "plane", "z0": a + lift, "slope": b, "slope_y": c, "gap_mm": float(np.max(model + lift - z))}
+
+
+def underside_z(fit: dict, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Local z (mm) of a fitted underside (:func:`underside_cylinder`) over local (x, y)."""
+    if fit["kind"] == "cylinder":
+        return fit["z0"] + fit["slope"] * x + np.sqrt(np.maximum(fit["radius"] ** 2 - (y - fit["y"]) ** 2, 0.0))
+    return fit["z0"] + fit["slope"] * x + fit["slope_y"] * y
+
+
+#: A holder must take in at least one bar this deep (as a fraction of the bar radius) past its underside.
+MIN_EMBED_FRACTION = 0.5
+
+
+def embedding(placement: Placement, template: Any, fit: dict, nodes: np.ndarray, edges: np.ndarray,
+              bar_radius: np.ndarray | float, samples: int = 17) -> float:
+    """How deep (mm) the deepest bar reaches into a holder past its fitted underside: the bar's top
+    (centreline + radius) above the underside, at centreline points inside the footprint less a bar
+    radius and below the holder's top. Negative (or -inf) when no bar reaches it: the holder and the
+    bars would not fuse into one solid."""
+    y_axis = np.cross(placement.z_axis, placement.x_axis)
+    r = np.broadcast_to(np.asarray(bar_radius, float), (len(edges),))[:, None]
+    pts = bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples) - placement.origin
+    lx, ly, lz = pts @ placement.x_axis, pts @ y_axis, pts @ placement.z_axis
+    (x0, x1), (y0, y1), (_z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
+    inside = (lx > x0 + r) & (lx < x1 - r) & (ly > y0 + r) & (ly < y1 - r) & (lz < z1)
+    if not inside.any():
+        return float("-inf")
+    depth = lz + r - underside_z(fit, lx, ly)
+    return float(depth[inside].max())
 
 
 def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> tuple[Any, dict]:
@@ -466,9 +498,14 @@ def part_skin_clearance(part: Any, skin: Any, tolerance_mm: float = 0.05) -> flo
 def fit_holder(placement: Placement, template: Any, line: SplitLine, surface: trimesh.Trimesh, axis: LimbAxis,
                plane: SplitPlane, nodes: np.ndarray, edges: np.ndarray, normal_radius_mm: float,
                *, per_side: int, step_mm: float = SLIDE_STEP_MM, reach_mm: float | None = None,
-               t_window: tuple[float, float] | None = None) -> Placement:
+               t_window: tuple[float, float] | None = None,
+               accept: Any = None) -> Placement | tuple[Placement, Any]:
     """The placement itself when bars run under the holder there, else the nearest spot along its split
     line (``step_mm`` at a time, either way, up to ``reach_mm``, inside ``t_window`` if given) that has some.
+
+    With ``accept`` (a callable taking a candidate placement and returning ``None`` to go on sliding,
+    or a result), a spot with bars under it must also be accepted by it, and ``(placement, result)``
+    is returned: e.g. the holder fitted to the skin there, which must take in a bar.
 
     Raises :class:`StageError` saying what to change when the line has no bars for it anywhere within reach.
     """
@@ -492,7 +529,12 @@ def fit_holder(placement: Placement, template: Any, line: SplitLine, surface: tr
             candidate = placement
         n = bars_under(candidate, template, nodes, edges)
         if n:
-            return replace(candidate, bars_touched=n, slide_mm=abs(off))
+            candidate = replace(candidate, bars_touched=n, slide_mm=abs(off))
+            if accept is None:
+                return candidate
+            result = accept(candidate)
+            if result is not None:
+                return candidate, result
     raise StageError(f"{placement.name} at t = {placement.t_from_distal_mm:.1f} mm from the distal end: the split "
                      f"line on side {placement.side:+d} has no bars under a holder within {reach:.0f} mm "
                      f"(the line runs {line.t_range[1] - line.t_range[0]:.0f} mm along the axis); change "

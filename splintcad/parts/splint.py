@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from OCP.TopAbs import TopAbs_FACE
+
 from ..brep.occ import compound, from_brep, subshapes, to_brep
 from ..brep.solid import build_solid
 from ..errors import StageError
@@ -44,12 +46,15 @@ from .holders import (
     Placement,
     SplitPlane,
     conform,
+    MIN_EMBED_FRACTION,
+    embedding,
     fit_holder,
     reaches_cutter,
     place_holders,
     split_lines,
     split_plane,
 )
+from .local_split import LocalSplitError, split_local
 from .skin import OFFSET_TOLERANCE_MM, SkinDistance, lattice_clearance, lift_lattice
 from .split import (
     COAXIAL_TOL_MM,
@@ -66,6 +71,8 @@ from .split import (
 )
 
 PART_NAMES = ("top", "bottom")
+#: Times a holder named by a failed local split is moved on along its line before the whole-solid booleans.
+MAX_HOLDER_MOVES = 2
 #: A conformal holder's underside may come this much (mm) closer to the skin than
 #: ``holder_clearance_mm`` (the fitted surface between its grid points, the tessellation).
 HOLDER_FIT_TOLERANCE_MM = 0.1
@@ -260,48 +267,77 @@ def make_splint(
     bars = solid.bars
     sd = SkinDistance.of(skin, bars.nodes) if skin is not None else None
     placements, placed, conform_facts = [], [], []
-    for p in track(raw, "holders"):
-        p = fit_holder(p, template_for(p), lines[p.side], surface, axis, plane, bars.nodes, bars.edges,
-                       0.5 * length, per_side=params.holders_per_side, t_window=holder_t_window)
+
+    def fitted(p: Placement):
+        """The holder placed at ``p`` and fitted to the skin, or None when no bar reaches into it."""
         h = place(template_for(p), p.origin, p.x_axis, p.z_axis)
-        facts = {}
-        if sd is not None:
-            part, facts = conform(h, p, sd, params.holder_clearance_mm)
-            h = replace(h, part=part)
-            p = replace(p, skin_clearance_mm=facts.pop("measured_skin_clearance_mm"))
-        placements.append(p)
+        if sd is None:
+            return h, {}
+        part, facts = conform(h, p, sd, params.holder_clearance_mm)
+        fit = facts.pop("fit")
+        depth = embedding(p, h.template, fit, bars.nodes, bars.edges, bars.bar_radius)
+        if depth < MIN_EMBED_FRACTION * float(np.min(bars.bar_radius)):
+            return None  # its underside is fitted above the bars here: slide on
+        facts["bar_embedding_mm"] = round(depth, 4)
+        return replace(h, part=part), facts
+
+    def place_one(p: Placement, avoid: tuple[float, ...] = ()) -> tuple[Placement, Any, dict]:
+        """The holder slid from ``p`` to the nearest spot that takes in a bar (not within 0.5 mm of ``avoid``)."""
+        def accept(q: Placement):
+            return None if any(abs(q.t_mm - a) < 0.5 for a in avoid) else fitted(q)
+
+        q, (h, facts) = fit_holder(p, template_for(p), lines[p.side], surface, axis, plane, bars.nodes, bars.edges,
+                                   0.5 * length, per_side=params.holders_per_side, t_window=holder_t_window,
+                                   accept=accept)
+        if facts:
+            q = replace(q, skin_clearance_mm=facts.pop("measured_skin_clearance_mm"))
+        return q, h, facts
+
+    for p in track(raw, "holders"):
+        q, h, facts = place_one(p)
+        placements.append(q)
         placed.append(h)
         conform_facts.append(facts)
     times["place"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    # Holes are re-cut only where a bar or node may reach into them (else the fuse left them open).
-    recut = [h.cutter.wrapped for h, p in zip(placed, placements)
-             if h.cutter is not None and reaches_cutter(p, h.template, bars)]
-    fused = fuse_holders(solid.part.wrapped, [h.part.wrapped for h in placed], recut)
-    n_fused = len(solids_of(fused))
-    if n_fused != solid.solids:
-        raise StageError(f"fusing the holders gave {n_fused} solids, the lattice has {solid.solids}: "
-                         f"a holder is not fused to the bars")
-    unsplit_volume = volume_and_centre(fused, VOLUME_REL_ERROR)[0]
-    times["fuse"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    res = split(fused, plane, params.split_gap_mm)
+    moved: list[str] = []
+    tried: dict[int, list[float]] = {}
+    for attempt in range(MAX_HOLDER_MOVES + 1):
+        # Holes are re-cut only where a bar or node may reach into them (else the fuse left them open).
+        recut = [h.cutter.wrapped if h.cutter is not None and reaches_cutter(p, h.template, bars) else None
+                 for h, p in zip(placed, placements)]
+        try:
+            cut = _split_parts(solid, placed, placements, recut, plane, params, local=params.split_gap_mm > 0)
+        except LocalSplitError as exc:
+            if exc.holders and attempt < MAX_HOLDER_MOVES:
+                # A holder meets a bar in a tangency the fuse cannot resolve: move it on along its line.
+                for k in exc.holders:
+                    tried.setdefault(k, []).append(placements[k].t_mm)
+                    placements[k], placed[k], conform_facts[k] = place_one(raw[k], avoid=tuple(tried[k]))
+                    moved.append(placements[k].name)
+                continue
+            cut = _split_parts(solid, placed, placements, recut, plane, params, local=False)
+            cut["local_error"] = str(exc)
+        break
+    cut["moved_holders"] = moved
+    times.update(cut.pop("seconds"))
     times["split"] = time.perf_counter() - t
 
     t = time.perf_counter()
     parts = []
     part_facts = {}
-    for name, shape in zip(PART_NAMES, (res.top, res.bottom)):
+    for name in PART_NAMES:
+        shape = cut[name]
         part = as_part(shape, name)
-        valid, n = is_valid(shape), len(solids_of(shape))
-        if not valid or n != 1:
-            raise StageError(f"part {name}: valid={valid}, {n} solids (need one valid solid)")
-        vol = volume_and_centre(shape, VOLUME_REL_ERROR)[0]
+        n = len(solids_of(shape))
+        if not cut["valid"][name] or n != 1:
+            raise StageError(f"part {name}: valid={cut['valid'][name]}, {n} solids (need one valid solid)")
+        vol = cut["volumes"][name]
         part_facts[name] = {"volume_mm3": round(vol, 3), "weight_g": round(weight_g(vol, params.density_g_cm3), 3),
-                            "valid": valid, "solids": n, "closed": _closed(shape), "faces": len(part.faces()),
-                            "dropped_fragments_mm3": [round(v, 4) for v in res.dropped[name]]}
+                            "valid": True, "solids": n, "closed": cut["closed"][name],
+                            "faces": len(subshapes(shape, TopAbs_FACE)),
+                            "dropped_fragments_mm3": [round(v, 4) for v in cut["dropped"][name]]}
         parts.append(part)
     holder_facts = []
     worst = 0.0
@@ -311,7 +347,7 @@ def make_splint(
         facts["hole_axes"] = [{"point": list(a), "direction": list(d)} for a, d in h.hole_axes]
         radii = hole_radii(h.template)
         if h.template.straddles_split and h.hole_axes and radii:
-            co = coaxiality(parts[0], parts[1], h.hole_axes[0], radii)
+            co = coaxiality(cut["near"]["top"], cut["near"]["bottom"], h.hole_axes[0], radii)
             facts["coaxiality"] = co
             if min(co["found_top"], co["found_bottom"]) == 0:
                 raise StageError(f"{p.name}: a half lost its hole (found top {co['found_top']}, "
@@ -320,15 +356,16 @@ def make_splint(
         holder_facts.append(facts)
     if worst > COAXIAL_TOL_MM:
         raise StageError(f"holder holes are {worst:.3f} mm off coaxial (tolerance {COAXIAL_TOL_MM} mm)")
-    top_v, bot_v = part_facts["top"]["volume_mm3"], part_facts["bottom"]["volume_mm3"]
-    dropped = sum(sum(v) for v in res.dropped.values())
-    # No common volume: each part lies wholly on its side of the gap (exact distances from the plane).
-    apart = {"top": separation(res.top, plane), "bottom": separation(res.bottom, plane)}
+    top_v, bot_v = cut["volumes"]["top"], cut["volumes"]["bottom"]
+    dropped = sum(sum(v) for v in cut["dropped"].values())
+    # No common volume: each part lies wholly on its side of the gap (exact distances from the plane;
+    # after a local split, of the faces it made: the others lie beyond the gap by their boxes).
+    apart = {k: separation(cut["near"][k], plane) for k in PART_NAMES}
     half_gap = 0.5 * params.split_gap_mm
     if apart["top"] < half_gap - 1e-6 or apart["bottom"] > -half_gap + 1e-6:
         raise StageError(f"the parts reach across the split gap (top {apart['top']:+.4f} mm, bottom "
                          f"{apart['bottom']:+.4f} mm from the plane, gap {params.split_gap_mm} mm)")
-    intersection = common_volume(res.top, res.bottom) if check_intersection else 0.0
+    intersection = common_volume(cut["top"], cut["bottom"]) if check_intersection else 0.0
     times["checks"] = time.perf_counter() - t
 
     clearance = None
@@ -357,11 +394,15 @@ def make_splint(
         "parts": part_facts,
         "total_weight_g": round(weight_g(top_v + bot_v, params.density_g_cm3), 3),
         "lattice_volume_mm3": round(solid.volume_mm3, 3),
-        "unsplit_volume_mm3": round(unsplit_volume, 3),
-        "gap_volume_mm3": round(res.gap_volume_mm3, 3),
+        "unsplit_volume_mm3": round(cut["unsplit"], 3),
+        "gap_volume_mm3": round(cut["gap"], 3),
         "dropped_fragments_volume_mm3": round(dropped, 4),
         # unsplit = top + bottom + gap + dropped, up to OCCT's volume integration error
-        "volume_balance_mm3": round(unsplit_volume - top_v - bot_v - res.gap_volume_mm3 - dropped, 4),
+        "volume_balance_mm3": round(cut["unsplit"] - top_v - bot_v - cut["gap"] - dropped, 4),
+        "split_method": cut["method"],
+        "split_local_faces": cut.get("local_faces"),
+        "split_local_error": cut.get("local_error"),
+        "moved_holders": cut["moved_holders"],
         "intersection_volume_mm3": round(intersection, 6),
         "plane_distance_mm": {k: round(v, 5) for k, v in apart.items()},
         "coaxial_max_offset_mm": worst,
@@ -370,6 +411,50 @@ def make_splint(
         "seconds": {k: round(v, 2) for k, v in times.items()},
     }
     return Splint(tuple(parts), tuple(placed), tuple(placements), plane, report, params)  # type: ignore[arg-type]
+
+
+def _split_parts(solid: Any, placed: list, placements: list, recut: list, plane: SplitPlane,
+                 params: DesignParams, local: bool = True) -> dict:
+    """The lattice solid with its holders fused, holes re-cut and split into ``top`` and ``bottom``.
+
+    With ``local``, by one general fuse of the faces near the holders and the gap
+    (:func:`splintcad.parts.local_split.split_local`, which raises ``LocalSplitError``
+    when a check fails); else by booleans of the whole solid (:func:`fuse_holders`,
+    :func:`split`). Returns
+    the two shapes, their volumes, validity, closedness, dropped crumbs, the unsplit
+    and gap volumes, the faces near the gap per part (``near``: where the checks
+    look), the ``method`` used (``"local"`` or ``"whole"``) and the time of each step.
+    """
+    bars = solid.bars
+    holders = [h.part.wrapped for h in placed]
+    seconds: dict[str, float] = {}
+    if local:
+        loc = split_local(solid.part.wrapped, bars, holders, recut, plane, params.split_gap_mm)
+        if loc.unfused:
+            names = ", ".join(placements[k].name for k in loc.unfused)
+            raise StageError(f"{names}: not fused to the bars (no part of it lies inside them)")
+        seconds.update({f"split_{k}": v for k, v in loc.seconds.items()})
+        return {"top": loc.top, "bottom": loc.bottom, "volumes": loc.volumes, "unsplit": loc.unsplit_volume_mm3,
+                "gap": loc.gap_volume_mm3, "dropped": loc.dropped, "method": "local",
+                "local_faces": f"{loc.local_faces} of {loc.lattice_faces}",
+                "valid": {"top": True, "bottom": True}, "closed": {"top": True, "bottom": True},
+                "near": {k: compound(v) for k, v in loc.near_faces.items()}, "seconds": seconds}
+    t = time.perf_counter()
+    fused = fuse_holders(solid.part.wrapped, holders, [c for c in recut if c is not None])
+    n_fused = len(solids_of(fused))
+    if n_fused != solid.solids:
+        raise StageError(f"fusing the holders gave {n_fused} solids, the lattice has {solid.solids}: "
+                         f"a holder is not fused to the bars")
+    unsplit = volume_and_centre(fused, VOLUME_REL_ERROR)[0]
+    seconds["fuse"] = time.perf_counter() - t
+    t = time.perf_counter()
+    res = split(fused, plane, params.split_gap_mm)
+    seconds["split"] = time.perf_counter() - t
+    shapes = {"top": res.top, "bottom": res.bottom}
+    return {**shapes, "volumes": {k: volume_and_centre(v, VOLUME_REL_ERROR)[0] for k, v in shapes.items()},
+            "unsplit": unsplit, "gap": res.gap_volume_mm3, "dropped": res.dropped, "method": "whole",
+            "valid": {k: is_valid(v) for k, v in shapes.items()},
+            "closed": {k: _closed(v) for k, v in shapes.items()}, "near": shapes, "seconds": seconds}
 
 
 def _part_from_brep(data: bytes, label: str, colour: tuple | None):
