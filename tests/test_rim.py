@@ -36,3 +36,19 @@ def test_closed_holes_with_per_edge_radii():
     thin = closed_holes(lattice, np.full(len(lattice.edges), 3.0))
     mixed = closed_holes(lattice, np.where(np.arange(len(lattice.edges)) % 2 == 0, 3.0, 4.5))
     assert mixed >= thin
+
+
+def test_rim_bars_never_close_a_hole():
+    # 8 mm triangles: open with 2 mm bars (inradius 2.3 mm), closed where a rim bar is 3 mm thick.
+    lattice = cylinder_lattice(nu=6, nv=5, spacing_mm=8.0)
+    assert closed_holes(lattice, np.full(len(lattice.edges), 2.0)) == 0
+    on_rim = np.isin(lattice.edges, lattice.boundary_vertices).all(axis=1)
+    naive = closed_holes(lattice, np.where(on_rim, 3.0, 2.0))
+    assert naive > 0
+    band = rim_band(lattice, rim_radius_mm=3.0, node_radius_factor=1.25)
+    assert band.facts["closed_holes_with_rim_bars"] == 0 == closed_holes(band.lattice, band.bar_radii)
+    assert band.facts["rim_bars_thinned"] > 0
+    assert (band.bar_radii >= 2.0).all()
+    # Thinned only where needed: 13 mm triangles keep their 3 mm rim bars.
+    wide = rim_band(cylinder_lattice(nu=6, nv=5), rim_radius_mm=3.0, node_radius_factor=1.25)
+    assert wide.facts["rim_bars_thinned"] == 0 and (wide.bar_radii[wide.bar_radii > 2.0] == 3.0).all()

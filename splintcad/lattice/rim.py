@@ -15,6 +15,9 @@ outward normal: rim bars touch the skin as the others do.
 Holes are measured with the per-edge radii: a triangle with sides ``l_i`` and
 bars of radius ``r_i`` keeps an open hole similar to itself, scaled by
 ``1 - sum(l_i r_i) / (2 A)``, so it is closed when ``sum(l_i r_i) >= 2 A``.
+The rim band closes none: where a thick rim bar would leave its triangle less
+than ``MIN_OPEN_SHARE`` of its size (a short-sided triangle at the rim, as an
+unoptimised remesh leaves), that bar is thinned towards the bar radius.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import trimesh
 from .lattice import Lattice, Surface
 
 PROJECT_TOL_MM = 0.05  # rim nodes closer than this to their cut curve stay where they are
+MIN_OPEN_SHARE = 0.2  # rim bars are thinned where a triangle's hole would keep less than this of its size
 BUNCHED = 0.5  # a rim loop whose shortest edge is under this x its mean edge is respaced along its curve
 
 
@@ -79,35 +83,73 @@ def rim_band(lattice: Lattice, rim_radius_mm: float, node_radius_factor: float,
         _, _, tri = trimesh.proximity.closest_point(support, v[rim_node])
         v[rim_node] += lift * support.face_normals[tri]
     radii = np.where(rim_edge, rim_radius_mm, r)
+    out = Lattice(v, lattice.faces, r, lattice.surface)
+    radii, thinned = _keep_holes_open(out, radii, rim_edge, r)
     thickest = np.zeros(len(v))
     np.maximum.at(thickest, edges.ravel(), np.repeat(radii, 2))
     node = node_radius_factor * np.where(thickest > 0, thickest, r)
     if node_radius_mm is not None:
         node = np.where(rim_node, np.maximum(node_radius_mm, node_radius_factor * rim_radius_mm), node_radius_mm)
-    out = Lattice(v, lattice.faces, r, lattice.surface)
     closed = closed_holes(out, radii)
     facts = {
         "rim_bar_radius_mm": rim_radius_mm, "rim_bars": int(rim_edge.sum()), "rim_nodes": int(rim_node.sum()),
-        "rim_nodes_put_on_cut_curve": int(len(moved)),
+        "rim_nodes_put_on_cut_curve": len(moved),
         "rim_off_curve_max_mm_before": round(float(moved.max()), 3) if len(moved) else 0.0,
-        "rim_loops_respaced": respaced, "rim_lift_mm": round(lift, 3), "closed_holes_with_rim_bars": closed,
+        "rim_loops_respaced": respaced, "rim_lift_mm": round(lift, 3), "rim_bars_thinned": thinned,
+        "closed_holes_with_rim_bars": closed,
         "rim_edge_length_min_mm": round(float(out.edge_lengths[rim_edge].min()), 3) if rim_edge.any() else None,
     }
     return RimBand(out, radii, node, facts)
 
 
+def _edge_index(lattice: Lattice) -> np.ndarray:
+    """(f, 3) index into ``lattice.edges`` of each face's sides (a, b), (b, c), (c, a)."""
+    n = len(lattice.vertices)
+    key = lattice.edges[:, 0] * n + lattice.edges[:, 1]
+    order = np.argsort(key)
+    f = lattice.faces
+    out = np.empty(f.shape, int)
+    for i in range(3):
+        a, b = f[:, i], f[:, (i + 1) % 3]
+        out[:, i] = order[np.searchsorted(key[order], np.minimum(a, b) * n + np.maximum(a, b))]
+    return out
+
+
+def _keep_holes_open(lattice: Lattice, radii: np.ndarray, rim_edge: np.ndarray,
+                     bar_radius: float) -> tuple[np.ndarray, int]:
+    """Rim bars thinned (never below ``bar_radius``) where they would close their triangle's hole.
+
+    A triangle's hole keeps the linear share ``1 - sum(l_i r_i) / (2 A)`` of the
+    triangle; where the rim bars would bring it under ``MIN_OPEN_SHARE`` (or under
+    what uniform bars leave, if that is less), the triangle's rim bars lose the
+    excess radius, shared in proportion to their lengths. Each rim bar lies in
+    one triangle, so the triangles do not compete. Returns the radii and the
+    number of rim bars thinned.
+    """
+    v, f = lattice.vertices, lattice.faces
+    idx = _edge_index(lattice)
+    side = np.stack([np.linalg.norm(v[f[:, (i + 1) % 3]] - v[f[:, i]], axis=1) for i in range(3)], axis=1)
+    double_area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    uniform_share = 1.0 - side.sum(axis=1) * bar_radius / np.maximum(double_area, 1e-12)
+    target = np.minimum(MIN_OPEN_SHARE, np.maximum(uniform_share, 0.0))
+    allowed = (1.0 - target) * double_area  # sum(l_i r_i) may reach this
+    excess = (side * radii[idx]).sum(axis=1) - allowed
+    on_rim = rim_edge[idx]
+    rim_len = (side * on_rim).sum(axis=1)
+    bad = (excess > 0) & (rim_len > 0)
+    out = radii.copy()
+    if bad.any():
+        cut = excess[bad] / rim_len[bad]  # the same radius off each of the triangle's rim bars
+        e = idx[bad][on_rim[bad]]
+        out[e] = np.maximum(radii[e] - np.repeat(cut, on_rim[bad].sum(axis=1)), bar_radius)
+    return out, int(np.count_nonzero(out < radii))
+
+
 def closed_holes(lattice: Lattice, bar_radii: np.ndarray) -> int:
     """Triangles whose bars (radius per ``lattice.edges``) leave no open hole."""
     v, f = lattice.vertices, lattice.faces
-    n = len(v)
-    key = lattice.edges[:, 0] * n + lattice.edges[:, 1]
-    order = np.argsort(key)
-    total = np.zeros(len(f))
-    for i in range(3):
-        a, b = f[:, i], f[:, (i + 1) % 3]
-        k = np.minimum(a, b) * n + np.maximum(a, b)
-        radius = bar_radii[order[np.searchsorted(key[order], k)]]
-        total += np.linalg.norm(v[a] - v[b], axis=1) * radius
+    side = np.stack([np.linalg.norm(v[f[:, (i + 1) % 3]] - v[f[:, i]], axis=1) for i in range(3)], axis=1)
+    total = (side * bar_radii[_edge_index(lattice)]).sum(axis=1)
     double_area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
     return int(np.count_nonzero(total >= double_area))
 

@@ -93,29 +93,57 @@ def limb_axis(mesh: trimesh.Trimesh) -> LimbAxis:
     return LimbAxis(origin, direction, u, v, float(lo), float(hi))
 
 
-def profile(mesh: trimesh.Trimesh, axis: LimbAxis, step_mm: float = 2.0) -> Profile:
-    """Sections every ``step_mm`` along the axis, from distal to proximal end."""
+@dataclass(frozen=True, eq=False)
+class Section:
+    """The skin's curves in one plane perpendicular to the axis, at ``t`` mm.
+
+    ``segments`` (n, 2, 3) world points; ``labels`` (n,) the closed curve each
+    segment belongs to; ``loop_length`` (loops,) each curve's length, mm.
+    """
+
+    index: int  # position in the list of heights given to :func:`sections`
+    t: float
+    segments: np.ndarray
+    labels: np.ndarray
+    lengths: np.ndarray  # (n,) segment lengths, mm
+    loop_length: np.ndarray
+
+
+def sections(mesh: trimesh.Trimesh, axis: LimbAxis, step_mm: float = 2.0) -> tuple[np.ndarray, list[Section]]:
+    """The skin cut every ``step_mm`` along the axis, distal to proximal: (heights t, non-empty sections).
+
+    One ``mesh_multiplane`` call for all heights; each section's segments are
+    labelled by closed curve (:func:`section_loops`).
+    """
     t = np.arange(axis.t_distal + 0.5 * step_mm, axis.t_proximal, step_mm)
     lines, to_3d, _ = trimesh.intersections.mesh_multiplane(
         mesh, plane_origin=axis.origin, plane_normal=axis.direction, heights=t)
-    loops = np.zeros(len(t), dtype=int)
-    width, depth, perim = np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))
-    centre = np.zeros((len(t), 3))
+    out = []
     for k, segs2d in enumerate(lines):  # one iteration per section, vectorised inside
         if len(segs2d) == 0:
             continue
-        seg3d = plane_to_world(segs2d, to_3d[k])
-        labels, n = section_loops(seg3d)
-        lengths = np.linalg.norm(seg3d[:, 1] - seg3d[:, 0], axis=1)
-        loop_len = np.bincount(labels, lengths, minlength=n)
-        loops[k] = int(np.count_nonzero(loop_len > 1e-6))
-        main = labels == np.argmax(loop_len)
-        pts = seg3d[main].reshape(-1, 3)
-        tuv = axis.coordinates(pts)
+        seg = plane_to_world(segs2d, to_3d[k])
+        labels, n = section_loops(seg)
+        lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+        out.append(Section(k, float(t[k]), seg, labels, lengths, np.bincount(labels, lengths, minlength=n)))
+    return t, out
+
+
+def profile(mesh: trimesh.Trimesh, axis: LimbAxis, step_mm: float = 2.0) -> Profile:
+    """Sections every ``step_mm`` along the axis, from distal to proximal end."""
+    t, cuts = sections(mesh, axis, step_mm)
+    loops = np.zeros(len(t), dtype=int)
+    width, depth, perim = np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))
+    centre = np.zeros((len(t), 3))
+    for c in cuts:
+        k = c.index
+        loops[k] = int(np.count_nonzero(c.loop_length > 1e-6))
+        main = c.labels == np.argmax(c.loop_length)
+        tuv = axis.coordinates(c.segments[main].reshape(-1, 3))
         width[k], depth[k] = np.ptp(tuv[:, 1]), np.ptp(tuv[:, 2])
-        perim[k] = loop_len.max()
-        mid = seg3d[main].mean(axis=1)
-        centre[k] = lengths[main] @ mid / lengths[main].sum()
+        perim[k] = c.loop_length.max()
+        mid = c.segments[main].mean(axis=1)
+        centre[k] = c.lengths[main] @ mid / c.lengths[main].sum()
     return Profile(t, loops, width, depth, perim, centre)
 
 

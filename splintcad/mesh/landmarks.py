@@ -41,7 +41,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .axis import LimbAxis, plane_to_world, section_loops
+from .axis import LimbAxis
+from .axis import sections as axis_sections
 
 SECTION_STEP_MM = 2.0
 MIN_LOOP_MM = 12.0  # section curves shorter than this are noise or a grazed tip
@@ -70,7 +71,7 @@ class Landmark:
     direction: np.ndarray | None = None
 
     def as_dict(self) -> dict:
-        d = {"position": np.round(self.position, 3).tolist(), "t_mm": round(float(self.t_mm), 2),
+        d = {"position": np.round(self.position, 3).tolist(), "t_mm": round(float(self.t_mm), 2) + 0.0,
              "confidence": round(float(self.confidence), 2), "method": self.method}
         if self.direction is not None:
             d["direction"] = np.round(self.direction, 4).tolist()
@@ -122,7 +123,7 @@ class Landmarks:
     def summary(self) -> str:
         if not self.items:
             return "no landmarks found"
-        return ", ".join(f"{k} {v.t_mm:.0f} mm ({v.confidence:.1f})" for k, v in self.items.items())
+        return ", ".join(f"{k} {round(v.t_mm):d} mm ({v.confidence:.1f})" for k, v in self.items.items())
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,32 +141,24 @@ class Sections:
     minor: np.ndarray  # (m,) half the loop's extent across its principal (long) direction, mm
 
 
-def sections(mesh: trimesh.Trimesh, axis: LimbAxis,
-             step_mm: float = SECTION_STEP_MM) -> tuple[Sections, np.ndarray]:
+def loop_sections(mesh: trimesh.Trimesh, axis: LimbAxis,
+                  step_mm: float = SECTION_STEP_MM) -> tuple[Sections, np.ndarray]:
     """Cut ``mesh`` every ``step_mm`` along ``axis``; keep loops of ``MIN_LOOP_MM`` or more.
 
     Returns the sections and the links between loops: (p, 2) pairs (loop in a
     section, loop in the next proximal section) of one branch.
     """
-    t = np.arange(axis.t_distal + 0.5 * step_mm, axis.t_proximal, step_mm)
-    lines, to_3d, _ = trimesh.intersections.mesh_multiplane(
-        mesh, plane_origin=axis.origin, plane_normal=axis.direction, heights=t)
+    t, cuts = axis_sections(mesh, axis, step_mm)
     sec, per, cen, lo, hi, pts, minor = [], [], [], [], [], [], []
-    for k, segs2d in enumerate(lines):  # one iteration per section, vectorised inside
-        if len(segs2d) == 0:
-            continue
-        seg = plane_to_world(segs2d, to_3d[k])
-        labels, n = section_loops(seg)
-        lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
-        loop_len = np.bincount(labels, lengths, minlength=n)
-        mids = axis.coordinates(seg.mean(axis=1))
-        order = np.argsort(labels, kind="stable")
-        bounds = np.searchsorted(labels[order], np.arange(n + 1))
-        for j in np.flatnonzero(loop_len >= MIN_LOOP_MM):
+    for c in cuts:
+        mids = axis.coordinates(c.segments.mean(axis=1))
+        order = np.argsort(c.labels, kind="stable")
+        bounds = np.searchsorted(c.labels[order], np.arange(len(c.loop_length) + 1))
+        for j in np.flatnonzero(c.loop_length >= MIN_LOOP_MM):
             idx = order[bounds[j]:bounds[j + 1]]
-            p, w = mids[idx], lengths[idx]
-            sec.append(k)
-            per.append(loop_len[j])
+            p, w = mids[idx], c.lengths[idx]
+            sec.append(c.index)
+            per.append(c.loop_length[j])
             cen.append(w @ p / w.sum())
             lo.append(p[:, 1:].min(axis=0))
             hi.append(p[:, 1:].max(axis=0))
@@ -201,7 +194,7 @@ def sections(mesh: trimesh.Trimesh, axis: LimbAxis,
 
 def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
     """The landmarks of a skin mesh (mm) with the limb axis ``axis``."""
-    s, links = sections(mesh, axis)
+    s, links = loop_sections(mesh, axis)
     items: dict[str, Landmark] = {}
     notes: list[str] = []
     v_tuv = axis.coordinates(mesh.vertices)
@@ -349,7 +342,7 @@ def _thumb(mesh, axis, s: Sections, v_tuv, split_sec, chain, palm_chain):
     web_along = (web_tuv - mid) @ d
     base_tuv = mid + (web_along - WEB_TO_CMC_MM) * d
     skin = np.flatnonzero(near & (along > web_along))
-    world = lambda p: axis.origin + p[0] * axis.direction + p[1] * axis.u + p[2] * axis.v  # noqa: E731
+    world = lambda p: axis.origin + p[0] * axis.direction + p[1] * axis.u + p[2] * axis.v
     d_world = d[0] * axis.direction + d[1] * axis.u + d[2] * axis.v
     span = s.t[s.sec[chain[0]]] - s.t[s.sec[chain[-1]]]
     conf = float(np.clip(0.5 + span / 80.0, 0.5, 0.9))
@@ -440,7 +433,6 @@ def _hand(mesh, axis, s: Sections, main, v_tuv, thumb: Thumb, thumb_chain: list[
         normal = -normal  # the thumb rests palmar of the palm's plane
     palmar_lean = abs(normal @ thumb_side) / (np.linalg.norm(thumb_side) + 1e-9)
     palmar = normal[0] * axis.u + normal[1] * axis.v
-    radial = width_dir[0] * axis.u + width_dir[1] * axis.v
     # Knuckles: from the finger webs if the palm splits into fingers, else the palm's distal boundary.
     thumb_loops = np.zeros(len(s.sec), bool)
     thumb_loops[list(thumb_chain)] = True

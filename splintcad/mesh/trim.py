@@ -35,6 +35,7 @@ until each rim in the distal or proximal half lies at least
 
 from __future__ import annotations
 
+import itertools
 import os
 from dataclasses import dataclass, field
 
@@ -144,7 +145,7 @@ def plan_region(scan: trimesh.Trimesh, axis: LimbAxis, profile: Profile, landmar
             cuts = sorted(axis.t_distal + j.t_mm for j in joints)
             edges = [axis.t_distal, *cuts, axis.t_proximal]
             stretches = [(a + (JOINT_MARGIN_MM if i > 0 else 0.0), b - (JOINT_MARGIN_MM if i < len(cuts) else 0.0))
-                         for i, (a, b) in enumerate(zip(edges[:-1], edges[1:]))]
+                         for i, (a, b) in enumerate(itertools.pairwise(edges))]
             a, b = max(stretches, key=lambda s: s[1] - s[0])
             names = ", ".join(f"{j.name} at {j.t_mm:.0f} mm" for j in joints)
             t_distal, t_proximal = max(t_distal, a), min(t_proximal, b)
