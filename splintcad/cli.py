@@ -8,6 +8,7 @@ internal error (a bug: the traceback is saved to a file whose path is printed),
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import tempfile
@@ -19,7 +20,8 @@ from pathlib import Path
 from . import __version__, progress
 from .analysis.summary import analyse_lattice, text_report
 from .errors import Interrupted, SplintError
-from .io import atomic_path, to_json
+from .guard import run_bounded
+from .io import OutputFolder, atomic_path, to_json
 from .lattice.check import read_lattice_file
 from .lattice.lattice import write_lattice
 from .lattice.measure import measure
@@ -251,6 +253,33 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code (argparse's own usage errors exit 2 directly)."""
     p = parser()
     args = p.parse_args(argv)
+    if args.command == "build" and args.max_seconds is not None:
+        return _bounded_build(args, p)
+    return _run(args, p)
+
+
+def _bounded_build(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
+    """``build --max-seconds``: the build runs in a child process that is killed when it overruns its
+    budget inside a long C++ call (where the budget cannot be noticed), leaving ``OUT`` untouched."""
+    out = Path(os.path.realpath(args.output))
+    missing = [d for d in [out, *out.parents] if not d.exists()]  # folders the build may make
+    t0 = time.monotonic()
+    code, killed = run_bounded(lambda: _run(args, p), args.max_seconds)
+    if not killed:
+        return code
+    OutputFolder(out).remove_leftovers()  # the killed build's staging folder
+    for d in missing:  # deepest first; only while empty
+        with contextlib.suppress(OSError):
+            d.rmdir()
+    label = "built-in example" if args.example else args.scan
+    print(f"splintcad: error: {label}: the build ran past its time budget of {args.max_seconds:g} s "
+          f"(--max-seconds) inside a step that cannot be interrupted and was stopped after "
+          f"{time.monotonic() - t0:.0f} s; nothing was written: raise the budget", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def _run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
+    """Run the parsed command, turning every failure into its exit code and one message."""
     try:
         return args.run(args)
     except UsageError as exc:

@@ -7,16 +7,20 @@ tells them to terminate their children instead of waiting) and staging folders
 removed. A budget (``max_seconds``) raises :class:`splintcad.errors.OutOfTime`
 through SIGALRM in the middle of a stage, and :func:`checkpoint` between
 stages. Signal handlers run between Python bytecodes, so a long call into OCCT
-finishes first.
+or MeshLab finishes first; :func:`run_bounded` (the command line's
+``--max-seconds``) runs the build in a child process and kills it when it
+overruns its budget inside such a call.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from .errors import Interrupted, OutOfTime
 
@@ -106,6 +110,11 @@ def worker_init() -> None:
     _aborting.clear()
     _deadline.clear()
     _received.clear()
+    die_with_parent()
+
+
+def die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (even by SIGKILL); elsewhere nothing."""
     try:
         import ctypes
 
@@ -114,3 +123,72 @@ def worker_init() -> None:
         libc.prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
     except (OSError, AttributeError):
         pass
+
+
+def hard_grace(max_seconds: float) -> float:
+    """Seconds a build may run past its budget before :func:`run_bounded` kills it (the soft budget,
+    noticed between Python steps, usually ends it well within that)."""
+    return min(max(2.0, 0.05 * max_seconds), 30.0)
+
+
+def run_bounded(run: Callable[[], int], max_seconds: float) -> tuple[int, bool]:
+    """Run ``run()`` (returning an exit code) in a forked child; kill it ``hard_grace`` after ``max_seconds``.
+
+    The child gets its own process group, so the kill also ends its workers
+    and any tool it started (ccx, prusa-slicer); SIGINT, SIGTERM and SIGHUP
+    reaching this process are passed on to it, and it ends cleanly as without
+    a child. Returns ``(exit code, killed)``; ``killed`` means the child ran
+    past the hard limit (its exit code is then meaningless). Where ``fork`` is
+    missing, ``run()`` runs here and the budget stays soft.
+    """
+    if not hasattr(os, "fork"):
+        return run(), False
+    sys.stdout.flush(), sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:  # the child: build, then leave without running the parent's atexit hooks
+        code = 1
+        try:
+            os.setpgid(0, 0)
+            die_with_parent()
+            code = run()
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        except BaseException:  # noqa: BLE001 - run() reports its own errors; this is the last resort
+            import traceback
+
+            traceback.print_exc()
+        finally:
+            with contextlib.suppress(Exception):
+                sys.stdout.flush(), sys.stderr.flush()
+            os._exit(code)
+    with contextlib.suppress(OSError):
+        os.setpgid(pid, pid)  # also here, so no signal can reach the group before the child made it
+
+    def forward(signum: int, _frame) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signum)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    killed = False
+    try:
+        deadline = time.monotonic() + max_seconds + hard_grace(max_seconds)
+        status = None
+        while status is None:
+            done, status_word = os.waitpid(pid, os.WNOHANG)
+            if done:
+                status = status_word
+            elif time.monotonic() > deadline:
+                killed = True
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(pid, signal.SIGKILL)
+                _, status = os.waitpid(pid, 0)
+            else:
+                time.sleep(0.05)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pid, signal.SIGKILL)  # anything of the child's still running (its workers die with it)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return os.waitstatus_to_exitcode(status), killed

@@ -10,9 +10,10 @@
   exchanged atomically (Linux ``renameat2(RENAME_EXCHANGE)``) and the old one
   is removed, with the older build's files this build does not write;
 - where that cannot be done (no atomic exchange on this file system, links
-  refused, the current directory inside ``OUT``): the old manifest is removed
-  first, the files are renamed in one by one, the older build's files this
-  build does not write are removed, and the manifest is written last.
+  refused, the current directory inside ``OUT``, or ``OUT``'s parent not
+  writable, so that the staging folder sits inside ``OUT``): the old manifest
+  is removed first, the files are renamed in one by one, the older build's
+  files this build does not write are removed, and the manifest is written last.
 
 The manifest ``OUT/.complete`` (JSON: each file's SHA-256) is the last file
 written, so a folder with a manifest whose hashes match is one complete build.
@@ -250,32 +251,35 @@ class OutputFolder:
             parent = parent.parent
         if not parent.is_dir():
             raise OutputError(parent, "is a file, so the output folder cannot be made in it")
-        self._clean_leftovers()
+        self.remove_leftovers()
         try:
             probe = self._make_staging()
         except PermissionError:
-            raise OutputError(out, f"cannot be written: no permission to create files in {out.parent}") from None
+            raise OutputError(out, f"cannot be written: no permission to create files in "
+                                   f"{out if out.is_dir() else out.parent}") from None
         except OSError as exc:
             raise OutputError(out, f"cannot be written ({exc.strerror or exc})") from None
         shutil.rmtree(probe, ignore_errors=True)
         self._remove_made_parents()
 
-    def _clean_leftovers(self) -> None:
-        parent = self.out.parent
-        if not parent.is_dir():
-            return
+    def remove_leftovers(self, pid: int | None = None) -> None:
+        """Remove the staging folders of builds into ``OUT`` whose process is gone (or of process ``pid``)."""
         prefix = f".{self.out.name}{_STAGING}"
-        for entry in parent.iterdir():
-            if not entry.name.startswith(prefix) or not entry.is_dir():
+        for home in (self.out.parent, self.out):
+            if not home.is_dir():
                 continue
-            try:
-                pid = int(entry.name[len(prefix):].split("-")[0])
-            except ValueError:
-                continue
-            if not _pid_alive(pid):
-                shutil.rmtree(entry, ignore_errors=True)
+            for entry in home.iterdir():
+                if not entry.name.startswith(prefix) or not entry.is_dir():
+                    continue
+                try:
+                    owner = int(entry.name[len(prefix):].split("-")[0])
+                except ValueError:
+                    continue
+                if owner == pid or (pid is None and not _pid_alive(owner)):
+                    shutil.rmtree(entry, ignore_errors=True)
 
     def _make_staging(self) -> Path:
+        """A new staging folder beside ``OUT``; inside ``OUT`` when only ``OUT`` itself may be written."""
         missing = []
         p = self.out.parent
         while not p.exists():
@@ -284,7 +288,13 @@ class OutputFolder:
         for p in reversed(missing):
             p.mkdir()
             self._made_parents.append(p)
-        staging = Path(tempfile.mkdtemp(prefix=f".{self.out.name}{_STAGING}{os.getpid()}-", dir=self.out.parent))
+        prefix = f".{self.out.name}{_STAGING}{os.getpid()}-"
+        try:
+            staging = Path(tempfile.mkdtemp(prefix=prefix, dir=self.out.parent))
+        except PermissionError:
+            if not (self.out.is_dir() and os.access(self.out, os.W_OK | os.X_OK)):
+                raise
+            staging = Path(tempfile.mkdtemp(prefix=prefix, dir=self.out))
         return staging
 
     def _remove_made_parents(self) -> None:
@@ -296,7 +306,7 @@ class OutputFolder:
     # ------------------------------------------------------------------ staging
     def __enter__(self) -> "OutputFolder":
         with held_signals():
-            self._clean_leftovers()
+            self.remove_leftovers()
             try:
                 self.staging = self._make_staging()
             except OSError as exc:
@@ -357,9 +367,12 @@ class OutputFolder:
                 if p.is_dir():
                     os.chmod(p, mode)
             old = self.old_build_files() if self.out.is_dir() else set()
-            entries = set(os.listdir(self.out)) if self.out.is_dir() else set()
+            entries = set(os.listdir(self.out)) - {staging.name} if self.out.is_dir() else set()
             foreign = {e for e in entries - old if e not in {n.split("/")[0] for n in names}}
-            if not self.out.exists():
+            if staging.parent == self.out:  # OUT's parent is read-only: the staging folder is inside OUT
+                self._publish_file_by_file(staging, names, old, set())
+                shutil.rmtree(staging, ignore_errors=True)
+            elif not self.out.exists():
                 os.rename(staging, self.out)
             elif not entries and self._rename_onto_empty(staging):
                 pass

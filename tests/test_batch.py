@@ -219,30 +219,8 @@ def test_dask_cluster_builds_the_same_files_as_a_local_run(clinic_run, tmp_path,
     assert code == 0, summary
     assert [r["status"] for r in summary["rows"]] == ["ok", "ok"] and summary["runner"].startswith("dask")
     for job in ("example", "coarse"):
-        for name in BUILT:
-            if name == "splint.step":
-                assert _step_without_styles(out / job / name) == _step_without_styles(local / job / name), job
-            else:
-                assert (out / job / name).read_bytes() == (local / job / name).read_bytes(), (job, name)
-
-
-STYLE_ENTITIES = ("STYLED_ITEM", "COLOUR_RGB", "PRESENTATION_STYLE", "SURFACE_STYLE", "SURFACE_SIDE_STYLE",
-                  "FILL_AREA", "PRESENTATION_REPRESENTATION")
-
-
-def _step_without_styles(path) -> tuple[list[str], list[str]]:
-    """(every entity but the colour styling, the sorted colour values) of a STEP file.
-
-    OCCT's STEP writer (STEPCAFControl_Writer) orders the parts' colour
-    styles by shape addresses, which differ between processes: a fresh
-    process may write the same two STYLED_ITEMs in the other order (seen with
-    a two-box file too). Geometry, topology and names must match byte for
-    byte, and the colours as a set.
-    """
-    entities = path.read_text().split(";")
-    styles = [e for e in entities if any(k in e for k in STYLE_ENTITIES)]
-    colours = sorted(e.split("=", 1)[1].strip() for e in styles if "COLOUR_RGB" in e)
-    return [e for e in entities if e not in styles], colours
+        for name in BUILT:  # STEP included: export orders OCCT's colour styles (byte-identical across processes)
+            assert (out / job / name).read_bytes() == (local / job / name).read_bytes(), (job, name)
 
 
 @pytest.mark.slow  # the budget is noticed when the offset stage's C++ call returns: tens of seconds

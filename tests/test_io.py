@@ -115,6 +115,61 @@ def test_unwritable_parent_is_refused(tmp_path):
         parent.chmod(0o700)
 
 
+def _parent_read_only(monkeypatch, parent):
+    """Make staging folders in ``parent`` fail as a read-only folder would (the suite may run as root,
+    who may write anywhere)."""
+    import tempfile
+
+    real = tempfile.mkdtemp
+
+    def mkdtemp(*args, dir=None, **kwargs):
+        if dir is not None and os.path.realpath(dir) == os.path.realpath(parent):
+            raise PermissionError(13, "Permission denied", str(dir))
+        return real(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkdtemp", mkdtemp)
+
+
+def test_read_only_parent_with_a_writable_output_folder_stages_inside_it(tmp_path, monkeypatch):
+    """A clinic's shared folder may be read-only while each patient's folder is writable: the build
+    stages inside OUT and publishes file by file, the manifest last; the user's own files stay."""
+    out = tmp_path / "out"
+    _old_build(out)
+    (out / "notes.txt").write_bytes(b"mine")
+    _parent_read_only(monkeypatch, tmp_path)
+    stale = _build(out, NEW)
+    assert stale == ["splint.stl"]
+    assert _snapshot(out) == {**NEW, "notes.txt": b"mine", MANIFEST: (out / MANIFEST).read_bytes()}
+    assert is_complete(out) and sorted(read_manifest(out)) == sorted(NEW)
+    assert not _leftovers(out) and not [p for p in out.iterdir() if p.name.startswith(".out.splintcad-")]
+    # A failing build staged inside OUT leaves it as it was.
+    before = _snapshot(out)
+    folder = OutputFolder(out)
+    with pytest.raises(RuntimeError):
+        with folder:
+            folder.path("lattice.obj").write_bytes(b"half")
+            raise RuntimeError("a late stage failed")
+    assert _snapshot(out) == before and sorted(p.name for p in out.iterdir()) == sorted(before)
+
+
+def test_read_only_parent_without_the_output_folder_is_refused(tmp_path, monkeypatch):
+    _parent_read_only(monkeypatch, tmp_path)
+    with pytest.raises(OutputError, match="no permission"):
+        OutputFolder(tmp_path / "out").check()
+
+
+def test_leftovers_of_a_killed_process_are_removed(tmp_path):
+    out = tmp_path / "out"
+    _old_build(out)
+    dead = tmp_path / f".out.splintcad-{2**22 + 12345}-abc"  # no such pid (above Linux's pid_max default)
+    mine = tmp_path / f".out.splintcad-{os.getpid()}-abc"
+    dead.mkdir(), mine.mkdir()
+    OutputFolder(out).remove_leftovers()
+    assert not dead.exists() and mine.exists()
+    OutputFolder(out).remove_leftovers(pid=os.getpid())
+    assert not mine.exists()
+
+
 def test_failure_while_staging_leaves_everything_as_it_was(tmp_path):
     out = tmp_path / "out"
     _old_build(out)

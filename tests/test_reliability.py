@@ -88,10 +88,10 @@ def _check_after(proc: subprocess.Popen, out: Path, before: dict) -> str:
     if left:
         os.killpg(proc.pid, signal.SIGKILL)
     assert not left, f"processes outlived the build: {left}"
-    now = _snapshot(out)
-    assert now == before or is_complete(out), sorted(now)
+    now = _snapshot(out) if out.exists() else None
+    assert now == before or is_complete(out), sorted(now or ())
     OutputFolder(out).check()  # what the next build does first: removes a SIGKILLed build's staging folder
-    assert not [p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
+    assert not out.parent.exists() or not [p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
     return err
 
 
@@ -146,6 +146,39 @@ def test_time_budget_stops_the_build_cleanly(tmp_path):
     line = err.strip().splitlines()[-1]
     assert line.startswith("splintcad: error: built-in example: the build ran past its time budget of 0.5 s")
     assert _snapshot(out) == before
+
+
+STUCK = """
+import signal, sys, time
+from splintcad import pipeline
+from splintcad.cli import main
+
+def stuck(state):  # a long C++ call: signals wait until it returns, so no handler can run
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM, signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
+    time.sleep(120)
+
+pipeline.STAGES = [pipeline.STAGES[0], ("stuck", stuck), *pipeline.STAGES[1:]]
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_time_budget_kills_a_build_stuck_where_it_cannot_be_interrupted(tmp_path):
+    """--max-seconds is a hard limit: a stage that never lets the budget be noticed is killed (with its
+    process group) shortly after the budget; the output folder and its missing parents are left as they were."""
+    from splintcad.guard import hard_grace
+
+    out = tmp_path / "new" / "out"
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-c", STUCK, "build", "--example", "-o", str(out),
+                             "--max-seconds", "2", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    err = _check_after(proc, out, None)
+    assert proc.returncode == 2, err
+    assert time.monotonic() - t0 < 2 + hard_grace(2) + 15  # the kill comes at 2 + grace s (imports add a few)
+    assert err.strip().splitlines()[-1].startswith(
+        "splintcad: error: built-in example: the build ran past its time budget of 2 s (--max-seconds) inside a "
+        "step that cannot be interrupted"), err
+    assert "Traceback" not in err and not (tmp_path / "new").exists()
 
 
 def test_budget_between_stages_in_process(tmp_path):
