@@ -59,7 +59,8 @@ from . import __version__, pipeline
 from .brep.workers import WORKERS_ENV
 from .errors import InputError, SplintError
 from .fingerprint import EXAMPLE, input_hash
-from .io import atomic_write, is_complete
+from .guard import run_bounded
+from .io import OutputFolder, atomic_write, is_complete
 from .options import option, options
 from .params import DesignParams
 from .progress import listening
@@ -259,6 +260,24 @@ def build_job(job: Job, outdir: str, solid_workers: int | None = None) -> dict:
     """
     if solid_workers is not None:
         os.environ[WORKERS_ENV] = str(solid_workers)
+    if job.max_seconds is None:
+        return _build_row(job, outdir)
+    # A hard limit: the build runs in a child process, killed when a long C++ call overruns the budget.
+    start = time.perf_counter()
+    outcome = run_bounded(lambda: _build_row(job, outdir), job.max_seconds)
+    if isinstance(outcome.value, dict):
+        return outcome.value
+    if not outcome.killed:
+        return _crash_row(job, outdir, f"exit status {outcome.exit_code}")
+    OutputFolder(outdir).remove_leftovers()
+    return {"scan": job.scan, "name": job.name, "outdir": outdir, "status": "failed", "error_kind": "input",
+            "error": f"{job.scan}: the build ran past its time budget of {job.max_seconds:g} s (max_seconds) "
+                     f"inside a step that cannot be interrupted and was stopped; nothing was written: "
+                     f"raise the budget", "time_s": round(time.perf_counter() - start, 3)}
+
+
+def _build_row(job: Job, outdir: str) -> dict:
+    """:func:`build_job`'s build, here in this process."""
     start = time.perf_counter()
     row = {"scan": job.scan, "name": job.name, "outdir": outdir}
     try:

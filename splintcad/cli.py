@@ -264,9 +264,12 @@ def _bounded_build(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     out = Path(os.path.realpath(args.output))
     missing = [d for d in [out, *out.parents] if not d.exists()]  # folders the build may make
     t0 = time.monotonic()
-    code, killed = run_bounded(lambda: _run(args, p), args.max_seconds)
-    if not killed:
-        return code
+    outcome = run_bounded(lambda: _run(args, p), args.max_seconds)
+    if not outcome.killed:
+        if isinstance(outcome.value, int):
+            return outcome.value
+        code = outcome.exit_code  # the child died without a value: a crash in a library
+        return 128 - code if code < 0 else code or EXIT_BUG
     OutputFolder(out).remove_leftovers()  # the killed build's staging folder
     for d in missing:  # deepest first; only while empty
         with contextlib.suppress(OSError):

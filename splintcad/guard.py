@@ -16,11 +16,15 @@ from __future__ import annotations
 
 import contextlib
 import os
+import pickle
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
 
 from .errors import Interrupted, OutOfTime
 
@@ -131,26 +135,42 @@ def hard_grace(max_seconds: float) -> float:
     return min(max(2.0, 0.05 * max_seconds), 30.0)
 
 
-def run_bounded(run: Callable[[], int], max_seconds: float) -> tuple[int, bool]:
-    """Run ``run()`` (returning an exit code) in a forked child; kill it ``hard_grace`` after ``max_seconds``.
+@dataclass(frozen=True)
+class Bounded:
+    """What :func:`run_bounded` got: the function's value (None when it did not return one), the
+    child's exit code (negative: killed by that signal), and whether the hard limit killed it."""
+
+    value: Any
+    exit_code: int
+    killed: bool
+
+
+def run_bounded(run: Callable[[], Any], max_seconds: float) -> Bounded:
+    """Run ``run()`` in a forked child; kill it ``hard_grace`` after ``max_seconds``.
 
     The child gets its own process group, so the kill also ends its workers
-    and any tool it started (ccx, prusa-slicer); SIGINT, SIGTERM and SIGHUP
-    reaching this process are passed on to it, and it ends cleanly as without
-    a child. Returns ``(exit code, killed)``; ``killed`` means the child ran
-    past the hard limit (its exit code is then meaningless). Where ``fork`` is
-    missing, ``run()`` runs here and the budget stays soft.
+    and any tool it started (ccx, prusa-slicer); it dies with this process,
+    and SIGINT, SIGTERM and SIGHUP reaching this process are passed on to it,
+    so it ends cleanly as it would without a child. ``run()``'s value comes
+    back pickled. Where ``fork`` is missing, or off the main thread (forking a
+    threaded host such as a Dask worker risks its locks), ``run()`` runs here
+    and the budget stays soft.
     """
-    if not hasattr(os, "fork"):
-        return run(), False
+    if not hasattr(os, "fork") or threading.current_thread() is not threading.main_thread():
+        return Bounded(run(), 0, False)
+    fd, result_path = tempfile.mkstemp(prefix="splintcad-result-", suffix=".pickle")
+    os.close(fd)
     sys.stdout.flush(), sys.stderr.flush()
     pid = os.fork()
-    if pid == 0:  # the child: build, then leave without running the parent's atexit hooks
+    if pid == 0:  # the child: run, then leave without running the parent's atexit hooks
         code = 1
         try:
             os.setpgid(0, 0)
             die_with_parent()
-            code = run()
+            value = run()
+            with open(result_path, "wb") as f:
+                pickle.dump(value, f)
+            code = value if isinstance(value, int) and not isinstance(value, bool) else 0
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else 1
         except BaseException:  # noqa: BLE001 - run() reports its own errors; this is the last resort
@@ -168,9 +188,7 @@ def run_bounded(run: Callable[[], int], max_seconds: float) -> tuple[int, bool]:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signum)
 
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     killed = False
     try:
         deadline = time.monotonic() + max_seconds + hard_grace(max_seconds)
@@ -188,7 +206,13 @@ def run_bounded(run: Callable[[], int], max_seconds: float) -> tuple[int, bool]:
                 time.sleep(0.05)
         with contextlib.suppress(ProcessLookupError):
             os.killpg(pid, signal.SIGKILL)  # anything of the child's still running (its workers die with it)
+        value = None
+        with contextlib.suppress(OSError, EOFError, pickle.UnpicklingError):
+            with open(result_path, "rb") as f:
+                value = pickle.load(f)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-    return os.waitstatus_to_exitcode(status), killed
+        with contextlib.suppress(OSError):
+            os.unlink(result_path)
+    return Bounded(value, os.waitstatus_to_exitcode(status), killed)

@@ -233,3 +233,25 @@ def test_max_seconds_fails_a_slow_build_and_the_batch_goes_on(tmp_path, capsys):
     assert code == 2 and [r["status"] for r in rows] == ["failed", "failed"]
     assert "time budget" in rows[0]["error"] and rows[0]["error_kind"] == "input"
     assert not (out / "example").exists()
+
+
+def test_a_job_stuck_where_its_budget_cannot_be_noticed_is_killed(tmp_path, monkeypatch):
+    """A batch job's max_seconds is a hard limit too: a stage that never lets the budget be noticed
+    (signals held, as in a long C++ call) is killed; the row says so and the folder is not made."""
+    import signal
+    import time
+
+    from splintcad import pipeline
+
+    def stuck(state):
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM, signal.SIGINT, signal.SIGTERM})
+        time.sleep(120)
+
+    monkeypatch.setattr(pipeline, "STAGES", [("stuck", stuck)])
+    out = tmp_path / "stuck"
+    t0 = time.monotonic()
+    row = batch.build_job(Job("example", "stuck", DesignParams(), max_seconds=1.0), str(out))
+    assert time.monotonic() - t0 < 30
+    assert row["status"] == "failed" and row["error_kind"] == "input", row
+    assert "time budget of 1 s" in row["error"] and "cannot be interrupted" in row["error"]
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if ".splintcad-" in p.name]
