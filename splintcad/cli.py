@@ -14,26 +14,19 @@ import sys
 import tempfile
 import time
 import traceback
-from dataclasses import replace
 from pathlib import Path
 
 from . import __version__, progress
-from .analysis.summary import analyse_lattice, text_report
 from .errors import Interrupted, SplintError
 from .guard import run_bounded
-from .io import OutputFolder, atomic_path, to_json
-from .lattice.check import read_lattice_file
-from .lattice.lattice import write_lattice
-from .lattice.measure import measure
-from .lattice.optimize import optimize
+from .io import OutputFolder, to_json
 from .options import add_design_arguments, design_overrides
 from .params import DesignParams
 from .progress import Display
-from .synthetic import forearm
 
-# The pipeline and the batch import the CAD stack (OCP, build123d, pymeshlab):
-# they are imported inside the commands that need them, so `splintcad --version`
-# and `--help` take 2.6-3.4 s instead of about 12 s (2-core machine under load).
+# The pipeline, the batch and the lattice commands import the CAD stack or
+# trimesh/scipy: they are imported inside the commands that need them, so
+# `splintcad --version` and `--help` import only argparse, numpy and the parameters.
 
 EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -134,44 +127,27 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_measure(args: argparse.Namespace) -> int:
-    m = measure(read_lattice_file(args.lattice, args.bar_radius), args.bar_radius)
-    if args.json:
-        print(to_json(m.as_dict(), indent=2))
-    else:
-        width = max(map(len, m.as_dict()))
-        for key, value in m.as_dict().items():
-            print(f"{key:<{width}}  {value:.4g}" if isinstance(value, float) else f"{key:<{width}}  {value}")
-    return EXIT_OK
+    from .commands import measure_lattice
+
+    return measure_lattice(args.lattice, args.bar_radius, args.json)
 
 
 def cmd_analyse(args: argparse.Namespace) -> int:
-    strength, vent, facts = analyse_lattice(read_lattice_file(args.lattice, args.bar_radius), args.bar_radius)
-    print(to_json(facts, indent=2) if args.json else text_report(str(args.lattice), strength, vent))
-    return EXIT_OK
+    from .commands import analyse_lattice_file
+
+    return analyse_lattice_file(args.lattice, args.bar_radius, args.json)
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
-    draft = read_lattice_file(args.draft, args.bar_radius, need_interior=True)
-    # Keep the draft's own triangles as the surface of the result, so the
-    # measures of the output report its distance from the draft.
-    draft = replace(draft, surface=draft.support)
-    result = optimize(draft, mode=args.mode)
-    print(f"before: {measure(draft).summary()}")
-    print(f"after:  {measure(result.lattice).summary()}")
-    print(f"{args.mode} mode, {result.steps} steps, stopped by {result.stop_reason}, "
-          f"{result.ears_dropped} ear tips dropped, "
-          f"max distance from the draft {measure(result.lattice).surface_distance_max_mm:.2g} mm")
-    write_lattice(result.lattice, args.output)
-    print(f"wrote {args.output}")
-    return EXIT_OK
+    from .commands import optimize_draft
+
+    return optimize_draft(args.draft, args.output, args.bar_radius, args.mode)
 
 
 def cmd_example(args: argparse.Namespace) -> int:
-    mesh = forearm(seed=args.seed)
-    with atomic_path(args.output) as tmp:
-        mesh.export(tmp)
-    print(f"wrote {args.output}: synthetic forearm, {len(mesh.vertices)} vertices, mm")
-    return EXIT_OK
+    from .commands import write_example
+
+    return write_example(args.output, args.seed)
 
 
 def parser() -> argparse.ArgumentParser:

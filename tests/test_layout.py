@@ -14,7 +14,8 @@ ROOT = Path(splintcad.__file__).parent
 TEMPLATES = ROOT.parent / "templates"
 
 # Function-level imports with a measured reason (given in a comment at each place).
-LAZY_IMPORTS = {("splintcad.cli", "splintcad.pipeline"), ("splintcad.cli", "splintcad.batch")}
+LAZY_IMPORTS = {("splintcad.cli", "splintcad.pipeline"), ("splintcad.cli", "splintcad.batch"),
+                ("splintcad.cli", "splintcad.commands")}
 
 
 def _modules() -> dict[str, Path]:
