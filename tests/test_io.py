@@ -39,6 +39,15 @@ def _old_build(out):
                  "report.json": b'{"splintcad": "old"}'})
 
 
+def _failing_build(out):
+    """A build that stages a file and then fails."""
+    folder = OutputFolder(out)
+    with pytest.raises(RuntimeError):
+        with folder:
+            folder.path("lattice.obj").write_bytes(b"half")
+            raise RuntimeError("a late stage failed")
+
+
 def _leftovers(out):
     return [p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
 
@@ -144,11 +153,7 @@ def test_read_only_parent_with_a_writable_output_folder_stages_inside_it(tmp_pat
     assert not _leftovers(out) and not [p for p in out.iterdir() if p.name.startswith(".out.splintcad-")]
     # A failing build staged inside OUT leaves it as it was.
     before = _snapshot(out)
-    folder = OutputFolder(out)
-    with pytest.raises(RuntimeError):
-        with folder:
-            folder.path("lattice.obj").write_bytes(b"half")
-            raise RuntimeError("a late stage failed")
+    _failing_build(out)
     assert _snapshot(out) == before and sorted(p.name for p in out.iterdir()) == sorted(before)
 
 
@@ -174,11 +179,7 @@ def test_failure_while_staging_leaves_everything_as_it_was(tmp_path):
     out = tmp_path / "out"
     _old_build(out)
     before = _snapshot(out)
-    folder = OutputFolder(out)
-    with pytest.raises(RuntimeError):
-        with folder:
-            folder.path("lattice.obj").write_bytes(b"half")
-            raise RuntimeError("a late stage failed")
+    _failing_build(out)
     assert _snapshot(out) == before and not _leftovers(out)
 
 
