@@ -351,6 +351,57 @@ def mesh_deflection(shape) -> float:
     return worst
 
 
+def chordal_deviation(shape, vertices: np.ndarray, faces: np.ndarray, face_ids: np.ndarray) -> float:
+    """Worst distance (mm) of a B-rep's tessellation from its surfaces, from the mesh itself.
+
+    For planar, cylindrical and spherical faces (all of a lattice's and most
+    of a holder's) the distance of every triangle's centroid and edge midpoints
+    from the exact surface, vectorised per face; for other surfaces BRepMesh's
+    own estimate (:func:`mesh_deflection`'s, per face). BRepMesh's estimate alone
+    overstates it on some trimmed spheres (0.2 mm for a 0.05 mm mesh whose
+    centroids lie within 0.047 mm). ``face_ids`` (per triangle, -1 for none)
+    index ``subshapes(shape, TopAbs_FACE)``, as :func:`brep_mesh` gives them.
+    """
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.GeomAbs import GeomAbs_Cylinder, GeomAbs_Plane, GeomAbs_Sphere
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopLoc import TopLoc_Location
+
+    tri = np.asarray(vertices, float)[np.asarray(faces, np.int64)]  # (m, 3, 3)
+    samples = np.concatenate([tri.mean(axis=1)[:, None], 0.5 * (tri + np.roll(tri, -1, axis=1))], axis=1)
+    ids = np.asarray(face_ids, np.int64)
+    order = np.argsort(ids, kind="stable")
+    bounds = np.searchsorted(ids[order], np.arange(ids.max(initial=-1) + 2))
+    worst = 0.0
+    for k, face in enumerate(subshapes(shape, TopAbs_FACE)):
+        if k + 1 >= len(bounds):
+            break
+        sel = order[bounds[k]:bounds[k + 1]]
+        if not len(sel):
+            continue
+        p = samples[sel].reshape(-1, 3)
+        surface = BRepAdaptor_Surface(face)
+        kind = surface.GetType()
+        if kind == GeomAbs_Plane:
+            pln = surface.Plane()
+            d = np.abs((p - np.array(pln.Location().Coord())) @ np.array(pln.Axis().Direction().Coord()))
+        elif kind == GeomAbs_Cylinder:
+            cyl = surface.Cylinder()
+            q = p - np.array(cyl.Location().Coord())
+            axis = np.array(cyl.Axis().Direction().Coord())
+            radial = np.sqrt(np.maximum((q * q).sum(axis=1) - (q @ axis) ** 2, 0.0))
+            d = np.abs(radial - cyl.Radius())
+        elif kind == GeomAbs_Sphere:
+            sph = surface.Sphere()
+            d = np.abs(np.linalg.norm(p - np.array(sph.Location().Coord()), axis=1) - sph.Radius())
+        else:
+            triangulation = BRep_Tool.Triangulation_s(face, TopLoc_Location())
+            d = np.array([0.0 if triangulation is None else float(triangulation.Deflection())])
+        worst = max(worst, float(d.max()))
+    return worst
+
+
 #: How far (mm) a split pinched edge's new midpoint is pulled into its own sheet.
 PINCH_SPLIT_MM = 1e-3
 
@@ -514,7 +565,7 @@ class PartMesh:
 
     vertices (n, 3) mm, faces (m, 3) vertex ids; deflection_mm: the absolute
     chordal deflection asked for (finer when refined); chordal_deviation_mm:
-    the worst deviation BRepMesh measured (:func:`mesh_deflection`);
+    the worst deviation of the mesh from the B-rep (:func:`chordal_deviation`);
     cracks_closed, pinches_flipped and pinches_split: repairs made
     (:func:`close_cracks`, :func:`unpinch`); refinements: times the deflection was halved to get rid
     of pinched edges no flip could remove.
@@ -579,6 +630,7 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
             deflection *= 0.5
         _mesh_absolute(shape, deflection, angular_deflection_deg)
         vertices, faces, face_ids = brep_mesh(shape.wrapped, return_face_ids=True)
+        deviation = chordal_deviation(shape.wrapped, vertices, faces, face_ids)
         closed, _pinched = closed_surface(faces)
         cracks = 0
         if not closed:
@@ -602,7 +654,7 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
     allowed = 1.1 * deflection * mesh.area + 1e-3 * brep_volume
     if abs(mesh.volume - brep_volume) > allowed:
         raise StageError(f"{name}: mesh volume {mesh.volume:.1f} mm3 vs B-rep {brep_volume:.1f} mm3")
-    return PartMesh(vertices, faces, deflection, mesh_deflection(shape.wrapped), cracks, flips, splits, refinement)
+    return PartMesh(vertices, faces, deflection, deviation, cracks, flips, splits, refinement)
 
 
 def write_stl(mesh: PartMesh, path: str | os.PathLike) -> Path:

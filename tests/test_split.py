@@ -25,8 +25,9 @@ def check_splint(s: Splint) -> None:
     for p in s.parts:
         assert is_valid(p.wrapped) and len(p.solids()) == 1
         assert r["parts"][p.label]["closed"] and r["parts"][p.label]["valid"]
+        # the reported volume sums its faces' (the far ones from the lattice solid to 1e-3 each): a weight to 1 mg
         assert volume_and_centre(p.wrapped, VOLUME_REL_ERROR)[0] == pytest.approx(r["parts"][p.label]["volume_mm3"],
-                                                                                  rel=1e-6)
+                                                                                  rel=1e-5)
     # no overlap, checked on the B-reps
     assert common_volume(s.top.wrapped, s.bottom.wrapped) == pytest.approx(0.0, abs=1e-6)
     # unsplit = top + bottom + gap (+ dropped crumbs)

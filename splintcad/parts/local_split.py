@@ -31,8 +31,10 @@ boundary; an edge of a side bounding other than two faces; a shell that does
 not bound a solid; a new face that ``BRepCheck`` finds invalid. The volumes come
 from the same faces: the unsplit volume (lattice, holders, re-cut holes, no gap)
 and the gap are sums over the split pieces, the parts' volumes over their
-faces, so the balance unsplit = top + bottom + gap + crumbs checks that the
-pieces of every local face add up to that face.
+faces (the far ones integrated to 1e-3 each, which puts a part's volume within
+about 1e-5 of an exact integration: a weight to the milligram), so the
+balance unsplit = top + bottom + gap + crumbs checks that the pieces of every
+local face add up to that face.
 
 All lengths mm, volumes mm^3.
 """
@@ -72,8 +74,10 @@ from ..errors import StageError
 BOX_TOLERANCE_MM = 0.05
 #: A classification point this close (mm) to another solid's boundary cannot be classified.
 CLASSIFY_TOLERANCE_MM = 1e-6
-#: Relative error bound of the volume integrals of the split pieces (adaptive).
+#: Relative error bound of the volume integrals of the local faces and their pieces (adaptive).
 PIECE_REL_ERROR = 1e-6
+#: The same for the faces far from the holders and the gap (cheaper: most of the faces).
+FAR_REL_ERROR = 1e-3
 
 
 class LocalSplitError(StageError):
@@ -421,7 +425,7 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     piece_vol = _face_volumes([f for f, _, _ in boundary], PIECE_REL_ERROR)
     cap_vol = {k: _face_volumes(v, PIECE_REL_ERROR) for k, v in caps.items()}
     far_vol = np.zeros(len(faces))
-    far_vol[far] = _face_volumes([faces[i] for i in np.nonzero(far)[0].tolist()], None)
+    far_vol[far] = _face_volumes([faces[i] for i in np.nonzero(far)[0].tolist()], FAR_REL_ERROR)
     local_vol = float(_face_volumes(local_faces, PIECE_REL_ERROR).sum())
     lattice_pieces = [f for f, kind in zip(parts, kinds) if kind == {"lattice"}]
     lattice_pieces_vol = float(_face_volumes(lattice_pieces, PIECE_REL_ERROR).sum())
