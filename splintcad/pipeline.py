@@ -154,6 +154,8 @@ def stage_axis(state: BuildState) -> dict:
 def stage_region(state: BuildState) -> dict:
     """Landmarks of the scan and the splint kind and region from them (before the heavy stages)."""
     state.landmarks = find_landmarks(state.scan, state.axis)
+    if state.landmarks.axis is not None:  # a leg on a foot: the splint is cut square to the leg's own axis
+        state.axis, state.profile = state.landmarks.axis, profile(state.scan, state.landmarks.axis)
     state.region = plan_region(state.scan, state.axis, state.profile, state.landmarks, state.params,
                                source=state.source)
     return {"landmarks": state.landmarks.as_dict(), "kind": state.region.kind, "reason": state.region.reason,

@@ -203,6 +203,92 @@ def forearm_with_hand(seed: int = 0, step_mm: float = 2.0) -> SyntheticHand:
     return SyntheticHand(mesh, truth, thumb_skin)
 
 
+# The synthetic leg, untilted: x up the leg from the ankle (malleoli level) at 0,
+# y across (medial +y), z forwards (towards the toes). Lengths in mm near adult
+# means: sole 70 mm below the malleoli, heel 50 mm behind the leg's axis, foot
+# 250 mm from heel to toes, a 300 mm shank from the ankle, optionally a knee
+# flexed by LEG_KNEE_FLEXION_DEG and a 150 mm stretch of thigh.
+LEG_SHANK_MM = 300.0
+LEG_ANKLE_MM = (62.0, 66.0)  # shank width x depth at the ankle
+LEG_CALF_MM = (100.0, 108.0)  # ... at its proximal end
+LEG_FOOT_SPHERES = (((-42.0, 0.0, -22.0), 28.0),  # heel (calcaneus): bottom at -70, back at -50
+                    ((-8.0, 0.0, 18.0), 30.0),  # instep (talus, navicular)
+                    ((-57.0, 30.0, 135.0), 13.0), ((-57.0, -32.0, 125.0), 13.0),  # metatarsal heads
+                    ((-45.0, 0.0, 60.0), 25.0))  # midfoot
+LEG_TOES = (((-62.0, 27.0, 180.0), 8.0), ((-63.0, 10.0, 182.0), 7.0), ((-63.0, -5.0, 176.0), 6.5),
+            ((-63.0, -17.0, 168.0), 6.0), ((-63.0, -29.0, 158.0), 5.5))
+LEG_MALLEOLI = (((5.0, 31.0, -2.0), 9.0), ((-8.0, -31.0, -6.0), 9.0))  # medial higher, lateral lower
+LEG_KNEE_FLEXION_DEG = 35.0
+LEG_THIGH_MM = 150.0
+
+
+@dataclass(frozen=True)
+class SyntheticLeg:
+    """A lower-leg-with-foot skin mesh and its ground truth, in the mesh's (tilted) frame, mm.
+
+    ``truth`` maps ``ankle`` (midpoint of the malleoli), ``heel`` (the heel's
+    back, its most posterior point), ``toe_tip`` and, with a knee, ``knee``
+    (where the shank's and the thigh's axes meet) to positions;
+    ``leg_direction`` (unit, ankle -> knee) and ``foot_direction`` (unit,
+    heel -> toes) are directions.
+    """
+
+    mesh: trimesh.Trimesh
+    truth: dict[str, np.ndarray]
+
+
+def lower_leg(knee: bool = False, seed: int = 0, step_mm: float = 3.0, shank_mm: float = LEG_SHANK_MM) -> SyntheticLeg:
+    """A shank of ``shank_mm`` above the ankle on a foot at a right angle, with a knee and thigh if ``knee``.
+
+    Built like :func:`forearm_with_hand`: the union (manifold3d) of the shank
+    tube of :func:`forearm`, the foot (hull of heel, instep, midfoot and
+    metatarsal balls), five toe balls, two malleoli and, with ``knee``, a thigh
+    tube flexed at the knee; refined to ``step_mm`` edges and tilted by ``TILT``.
+    """
+    import manifold3d as mf
+
+    def manifold(mesh):
+        return mf.Manifold(mf.Mesh(vert_properties=np.asarray(mesh.vertices, np.float32),
+                                   tri_verts=np.asarray(mesh.faces, np.uint32)))
+
+    def ball(centre, radius):
+        return mf.Manifold.sphere(radius, 48).translate(tuple(float(c) for c in centre))
+
+    shank = forearm(length_mm=shank_mm, wrist_mm=LEG_ANKLE_MM, proximal_mm=LEG_CALF_MM, step_mm=step_mm,
+                    seed=seed, tilt=False)
+    # forearm() bends and flattens about (y, z) as a forearm's; as a shank its depth is z (forwards).
+    parts = [manifold(shank)]
+    parts.append(mf.Manifold.batch_hull([ball(c, r) for c, r in LEG_FOOT_SPHERES]).refine_to_length(step_mm))
+    parts += [ball(c, r).refine_to_length(step_mm) for c, r in LEG_TOES + LEG_MALLEOLI]
+    knee_point = None
+    if knee:
+        thigh = forearm(length_mm=LEG_THIGH_MM + 60.0, wrist_mm=(100.0, 100.0), proximal_mm=(140.0, 140.0),
+                        step_mm=step_mm, seed=seed + 1, tilt=False)
+        # Flexed: the thigh leans forwards (+z) from the knee by the flexion angle.
+        knee_point = np.array([shank_mm - 40.0, 0.0, 0.0])
+        rot = trimesh.transformations.rotation_matrix(np.radians(-LEG_KNEE_FLEXION_DEG), [0, 1, 0])
+        move = trimesh.transformations.translation_matrix(knee_point - [30.0, 0.0, 0.0] @ rot[:3, :3].T)
+        thigh.apply_transform(trimesh.transformations.concatenate_matrices(move, rot))
+        parts.append(manifold(thigh))
+    out = mf.Manifold.batch_boolean(parts, mf.OpType.Add).to_mesh()
+    mesh = trimesh.Trimesh(np.asarray(out.vert_properties[:, :3], float), np.asarray(out.tri_verts), process=False)
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0, "synthetic leg"
+    (mc, _), (lc, _) = LEG_MALLEOLI
+    heel_c, heel_r = LEG_FOOT_SPHERES[0]
+    toe_c, toe_r = max(LEG_TOES, key=lambda b: b[0][2] + b[1])  # the toe reaching furthest forwards
+    truth = {"ankle": 0.5 * (np.asarray(mc) + np.asarray(lc)),
+             "heel": np.asarray(heel_c) - [0.0, 0.0, heel_r],
+             "toe_tip": np.asarray(toe_c) + [0.0, 0.0, toe_r]}
+    if knee_point is not None:
+        truth["knee"] = knee_point
+    rot = TILT[:3, :3]
+    mesh.apply_transform(TILT)
+    truth = {k: trimesh.transform_points(np.asarray(p, float)[None], TILT)[0] for k, p in truth.items()}
+    truth["leg_direction"] = rot @ np.array([1.0, 0.0, 0.0])
+    truth["foot_direction"] = rot @ np.array([0.0, 0.0, 1.0])
+    return SyntheticLeg(mesh, truth)
+
+
 def _cap_rings(ring: np.ndarray, phi: np.ndarray, depth_mm: float) -> np.ndarray:
     """Rings of a rounded cap over ``ring`` (n, 3): scaled by cos(phi) about its
     centre and moved ``depth_mm * sin(phi)`` along x."""

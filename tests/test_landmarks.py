@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -88,3 +90,96 @@ def test_real_wrist_landmarks_are_sensible(wrist_scan_path, wrist_draft_path):
     s = np.clip((hole - base) @ seg / (seg @ seg), 0, 1)
     dist = np.linalg.norm(hole - (base + s[:, None] * seg), axis=1)
     assert np.median(dist) < 25
+
+
+# Lower limbs: the synthetic leg on a foot (ground truth) and the development scans.
+
+SCANS = Path(__file__).resolve().parents[2] / "shared" / "data" / "scans"
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["leg", "leg_with_knee"])
+def leg(request):
+    from splintcad.synthetic import lower_leg
+
+    g = lower_leg(knee=request.param)
+    return g, find_landmarks(g.mesh, limb_axis(g.mesh))
+
+
+def test_synthetic_leg_landmarks_within_5_mm(leg):
+    g, lm = leg
+    assert lm.limb == "lower" and lm.axis is not None and not lm.hand
+    # The leg's own axis, not the scan's principal one (which runs across the ankle).
+    assert np.degrees(np.arccos(lm.axis.direction @ g.truth["leg_direction"])) < 3
+    assert np.degrees(np.arccos(lm.axis.u @ g.truth["foot_direction"])) < 3
+    for name in ("ankle", "heel", "toe_tip"):
+        assert np.linalg.norm(lm[name].position - g.truth[name]) < TOLERANCE_MM, (name, lm.summary())
+        assert 0.3 <= lm[name].confidence <= 0.8
+    assert lm["distal_end"].t_mm == 0 and lm["heel"].t_mm < lm["ankle"].t_mm
+    if "knee" in g.truth:
+        assert np.linalg.norm(lm["knee"].position - g.truth["knee"]) < 2 * TOLERANCE_MM  # where two lines meet
+    else:
+        assert "knee" not in lm.items and any(n.startswith("no knee") for n in lm.notes)
+
+
+def test_synthetic_leg_sleeve_starts_above_the_malleoli(leg):
+    from splintcad.mesh.axis import profile
+    from splintcad.mesh.trim import ANKLE_MARGIN_MM, plan_region
+    from splintcad.params import DesignParams
+
+    g, lm = leg
+    plan = plan_region(g.mesh, lm.axis, profile(g.mesh, lm.axis), lm, DesignParams())
+    assert plan.kind == "sleeve"
+    assert plan.t_distal_cut - lm.axis.t_distal >= lm["ankle"].t_mm + ANKLE_MARGIN_MM - 1e-6
+    if "knee" in lm.items:  # and stops short of the knee
+        assert plan.t_proximal_cut - lm.axis.t_distal <= lm["knee"].t_mm - 30 + 1e-6
+
+
+def _scan_region(name):
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import (
+        BuildState,
+        run_stages,
+        stage_axis,
+        stage_load,
+        stage_region,
+    )
+
+    path = SCANS / name
+    if not path.is_file():
+        pytest.skip(f"real scan not available ({path})")
+    state = BuildState(str(path), DesignParams())
+    run_stages(state, [("load", stage_load), ("axis", stage_axis)], progress=None)
+    return state, lambda: run_stages(state, [("region", stage_region)], progress=None)
+
+
+def test_lower_leg_scan_gets_a_sleeve_above_the_ankle():
+    state, region = _scan_region("lowerleg_foot_kiri_2.stl")
+    principal = state.axis
+    region()
+    lm = state.landmarks
+    assert lm.limb == "lower" and {"ankle", "heel", "toe_tip"} <= set(lm.items) and "knee" not in lm.items
+    # The region works along the leg, which the scan's principal axis (foot to knee, diagonal) is not.
+    assert state.axis is lm.axis and abs(state.axis.direction @ principal.direction) < 0.97
+    assert 60 < lm["ankle"].t_mm < 140 and lm["heel"].t_mm < lm["ankle"].t_mm
+    assert state.region.kind == "sleeve"
+    assert state.region.facts["distal_cut_mm"] >= lm["ankle"].t_mm + 20 - 1e-6
+    assert state.region.facts["proximal_cut_mm"] - state.region.facts["distal_cut_mm"] > 100
+
+
+def test_foot_and_ankle_scan_names_what_is_missing():
+    from splintcad.errors import InputError
+
+    state, region = _scan_region("foot_ankle_kiri_1.stl")
+    with pytest.raises(InputError, match="a foot and only .* mm of leg .* above the malleoli") as err:
+        region()
+    assert "foot_ankle_kiri_1.stl" in str(err.value)
+    lm = state.landmarks
+    assert lm.limb == "lower" and 60 < lm["ankle"].t_mm < 110 and lm["heel"].t_mm < lm["ankle"].t_mm
+
+
+def test_residual_arm_is_no_foot():
+    state, region = _scan_region("transradial_stump_npulse.stl")
+    region()
+    lm = state.landmarks
+    assert lm.axis is None and lm.limb == "unknown" and set(lm.items) == {"distal_end", "joint"}
+    assert state.region.kind == "sleeve"

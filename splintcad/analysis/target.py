@@ -127,8 +127,10 @@ def search(source, params, progress=None, points: int = GRID) -> SearchResult:
     else:
         scan, _ = load_scan(source, params.units)
     axis = limb_axis(scan)
+    landmarks = find_landmarks(scan, axis)
+    axis = landmarks.axis or axis  # a leg on a foot: along the leg (as the region stage does)
     prof = profile(scan, axis)
-    region = plan_region(scan, axis, prof, find_landmarks(scan, axis), base, source=source)
+    region = plan_region(scan, axis, prof, landmarks, base, source=source)
     offset = trimesh.Trimesh(scan.vertices + (r_mid + params.clearance_mm) * scan.vertex_normals, scan.faces,
                              process=False)
     patch, _ = trim(offset, axis, prof, base, region)

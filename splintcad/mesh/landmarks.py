@@ -41,7 +41,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .axis import LimbAxis
+from .axis import LimbAxis, profile
 from .axis import sections as axis_sections
 
 SECTION_STEP_MM = 2.0
@@ -57,6 +57,19 @@ HAND_SEARCH_MM = 130.0  # the wrist lies within this of the hand's widest sectio
 JOINT_BEND_DEG = 20.0  # a bend of the centre line above this is a joint (elbow, knee, ankle)
 JOINT_WINDOW_MM = 40.0  # centre-line directions are fitted over this length either side
 JOINT_STRAIGHT_MM = 4.0  # ...where the centre line is this straight (RMS) on both sides
+FOOT_MIN_ANGLE_DEG = 40.0  # at an ankle the leg's and the foot's own axes differ by this or more (about 90)
+FOOT_MIN_LENGTH_MM = 150.0  # a foot runs at least this far across the leg (heel to toes; adults 220-290)
+FOOT_MAX_HEIGHT_MM = 150.0  # ...and rises at most this from the sole to the bend (the ankle, about 70-110)
+FOOT_MIN_ALIGN = 0.6  # the foot's dominant skin normal (sole, instep) lies within 53 degrees of the leg
+SIDE_MIN_AREA = 0.08  # each side of a bend holds at least this share of the skin (else it is an end cap)
+LEG_WINDOW_MM = 150.0  # the leg's own axis is fitted to its skin within this of the bend
+TUBE_NORMAL_COS = 0.5  # skin whose normal is within 60 degrees of a tube's axis is no wall of it (caps, heel)
+ANKLE_FLARE = 1.3  # below the malleoli the leg's section grows past this x its narrowest (heel and instep)
+ANKLE_SEARCH_MM = (40.0, 220.0)  # the narrowest leg section lies this far above the sole
+KNEE_MIN_MM = 200.0  # a knee lies at least this far above the ankle (tibia 350-450 mm)
+KNEE_MIN_DEG = 12.0  # ...where the shank's and the thigh's centre lines meet at this or more
+KNEE_MIN_STRETCH_MM = 60.0  # each line fitted over at least this much of the leg
+KNEE_END_MM = 40.0  # ...short of the scan's proximal end by this (a cut or cap bends the centre line)
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,6 +113,9 @@ class Landmarks:
     knuckle_direction: np.ndarray | None = None  # unit, across the hand, perpendicular to the axis' t
     palmar: np.ndarray | None = None  # unit, out of the palm
     notes: tuple[str, ...] = field(default=())
+    # The leg's own axis when the scan is a leg on a foot (its principal axis runs along the foot or
+    # across the ankle): ``t_mm`` are measured along it and the splint is cut square to it.
+    axis: LimbAxis | None = None
 
     @property
     def hand(self) -> bool:
@@ -118,6 +134,8 @@ class Landmarks:
             d["thumb_radius_mm"] = round(self.thumb.radius_mm, 2)
         if self.palmar is not None:
             d["palmar"] = np.round(self.palmar, 4).tolist()
+        if self.axis is not None:
+            d["leg_axis"] = self.axis.as_dict()
         return d
 
     def summary(self) -> str:
@@ -228,6 +246,9 @@ def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
             items.update({lm.name: lm for lm in (knuckles, crease, wrist) if lm is not None})
     toes = False
     if thumb is None:
+        leg = _leg_axis(mesh, axis, _bends(s, main, axis, every=True))
+        if leg is not None:
+            return _lower_limb(mesh, *leg, notes)
         fingers = _finger_split(s)
         if fingers is not None and s.t[fingers[0]] < axis.t_distal + 0.35 * axis.length_mm:
             toes = True
@@ -242,10 +263,9 @@ def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
             if wrist is None or t_mm > wrist.t_mm + 100:
                 items["elbow"] = Landmark("elbow", point, t_mm, conf, how)
         elif toes:
-            items["ankle"] = Landmark("ankle", point, t_mm, conf, how + " (leg rises from the foot)")
-            heel = _heel(mesh, axis, v_tuv, t_joint)
-            if heel is not None:
-                items["heel"] = heel
+            # Toes seen but no leg axis found (too short a leg to fit): the bend is the ankle, roughly.
+            items["ankle"] = Landmark("ankle", point, t_mm, 0.5 * conf, how + " (leg rises from the foot; the "
+                                                                           "leg's own axis was not found)")
         else:
             # No hand, no foot: a bend is a joint, but which one the geometry does not say.
             items["joint"] = Landmark("joint", point, t_mm, 0.5 * conf, how + "; elbow or knee (no hand or foot "
@@ -487,20 +507,27 @@ def _world(axis: LimbAxis, tuv: np.ndarray) -> np.ndarray:
     return axis.origin + tuv[0] * axis.direction + tuv[1] * axis.u + tuv[2] * axis.v
 
 
-def _bends(s: Sections, main: np.ndarray, axis: LimbAxis) -> list[tuple[float, float, np.ndarray]]:
-    """(t, bend angle in degrees, centre point) of the sharpest bend of the main branch's centre line.
+def _bends(s: Sections, main: np.ndarray, axis: LimbAxis,
+           every: bool = False) -> list[tuple[float, float, np.ndarray]]:
+    """(t, bend angle in degrees, centre point) of the sharpest bend of the main branch's centre line,
+    or with ``every`` of each bend (sharpest first, ``2 x JOINT_WINDOW_MM`` apart at least).
 
     Only body sections count (main loop at least half the median perimeter), at
     least ``JOINT_WINDOW_MM`` from either end of the scan, and only where the
     centre line is straight (RMS under ``JOINT_STRAIGHT_MM``) on both sides.
     """
     k = np.flatnonzero(main >= 0)
-    if len(k) < 10:
+    return _centre_bends(s.t[k], s.centre[main[k]], s.perimeter[main[k]], axis, every)
+
+
+def _centre_bends(t: np.ndarray, cen: np.ndarray, per: np.ndarray, axis: LimbAxis,
+                  every: bool = False) -> list[tuple[float, float, np.ndarray]]:
+    """:func:`_bends` of a centre line given as section positions ``t``, centres (t, u, v) and perimeters."""
+    if len(t) < 10:
         return []
-    t, cen, per = s.t[k], s.centre[main[k]], s.perimeter[main[k]]
     body = per >= 0.5 * np.median(per)
     t, cen = t[body], cen[body]
-    best = None
+    found = []
     for i in range(len(t)):
         if t[i] - axis.t_distal < JOINT_WINDOW_MM or axis.t_proximal - t[i] < JOINT_WINDOW_MM:
             continue
@@ -512,9 +539,14 @@ def _bends(s: Sections, main: np.ndarray, axis: LimbAxis) -> list[tuple[float, f
         if max(r1, r2) > JOINT_STRAIGHT_MM:
             continue
         angle = float(np.degrees(np.arccos(np.clip(abs(d1 @ d2), -1, 1))))
-        if best is None or angle > best[1]:
-            best = (float(t[i]), angle, _world(axis, cen[i]))
-    return [best] if best is not None and best[1] > JOINT_BEND_DEG else []
+        if angle > JOINT_BEND_DEG:
+            found.append((float(t[i]), angle, _world(axis, cen[i])))
+    found.sort(key=lambda b: -b[1])
+    kept: list[tuple[float, float, np.ndarray]] = []
+    for b in found:
+        if all(abs(b[0] - c[0]) >= 2 * JOINT_WINDOW_MM for c in kept):
+            kept.append(b)
+    return kept if every else kept[:1]
 
 
 def _line_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -524,27 +556,174 @@ def _line_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
     return vt[0], float(np.sqrt((sv[1:] ** 2).sum() / len(points)))
 
 
-def _line_dir(points: np.ndarray) -> np.ndarray:
-    c = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - c)
-    return vt[0]
+def _knee(t: np.ndarray, cen: np.ndarray, t_ankle: float) -> tuple[float, float, np.ndarray] | None:
+    """(t, angle in degrees, (t, u, v) point) of the knee: the best break of the leg's centre line
+    (sections' centres ``cen`` at ``t``, mm) into two straight lines, if they meet at ``KNEE_MIN_DEG``
+    or more and two lines fit it much better than one; else None."""
+    leg = (t > t_ankle + 40.0) & (t < t[-1] - KNEE_END_MM)  # above the foot's flare, short of the scan's end
+    t, cen = t[leg], cen[leg]
+    if len(t) < 10 or t[-1] - t[0] < 2 * KNEE_MIN_STRETCH_MM:
+        return None
+    one = _line_fit(cen)[1]
+    best = None
+    for i in range(len(t)):
+        if t[i] < max(t_ankle + KNEE_MIN_MM, t[0] + KNEE_MIN_STRETCH_MM) or t[i] > t[-1] - KNEE_MIN_STRETCH_MM:
+            continue
+        (d1, r1), (d2, r2) = _line_fit(cen[t <= t[i]]), _line_fit(cen[t >= t[i]])
+        rms = float(np.hypot(r1, r2))
+        if best is None or rms < best[0]:
+            best = (rms, i, d1, d2)
+    if best is None:
+        return None
+    rms, i, d1, d2 = best
+    angle = float(np.degrees(np.arccos(min(1.0, abs(d1 @ d2)))))
+    if angle < KNEE_MIN_DEG or rms > 0.5 * one:
+        return None
+    # The knee: where the two lines come closest (the shank's and the thigh's axes meet).
+    c1, c2 = cen[t <= t[i]].mean(axis=0), cen[t >= t[i]].mean(axis=0)
+    a, b = np.linalg.lstsq(np.stack([d1, -d2], axis=1), c2 - c1, rcond=None)[0]
+    point = 0.5 * (c1 + a * d1 + c2 + b * d2)
+    return float(point[0]), angle, point
 
 
-def _heel(mesh, axis: LimbAxis, v_tuv: np.ndarray, t_ankle: float) -> Landmark | None:
-    """The heel of a foot scanned along its length: the skin point furthest from the toes.
+def _normal_tensor(normals: np.ndarray, areas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors (columns) of the area-weighted skin normals' tensor."""
+    n = normals * np.sqrt(areas / areas.sum())[:, None]
+    return np.linalg.eigh(n.T @ n)
 
-    With toes at the distal end and the leg rising near the ankle, the heel is
-    the skin furthest along the axis proximally within ``JOINT_WINDOW_MM`` of the
-    ankle's level, below the leg (on the side away from where the leg rises).
+
+def _tube_axis(normals: np.ndarray, areas: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The axis of the tube the skin ``normals`` mostly belong to: the direction they are most
+    nearly perpendicular to, refitted to the walls alone (normals under ``TUBE_NORMAL_COS`` from it)."""
+    d = start
+    for _ in range(6):
+        wall = np.abs(normals @ d) < TUBE_NORMAL_COS
+        if wall.sum() < 10:
+            break
+        d = _normal_tensor(normals[wall], areas[wall])[1][:, 0]
+    return d
+
+
+def _leg_axis(mesh: trimesh.Trimesh, axis: LimbAxis, bends) -> tuple[LimbAxis, dict] | None:
+    """The leg's own axis if a bend of the scan joins a round leg to a flat foot at an angle, else None.
+
+    Either side of each bend (split square to the principal axis), the skin's
+    own tube axis (:func:`_tube_axis`). At an ankle they meet at
+    ``FOOT_MIN_ANGLE_DEG`` or more, the foot's dominant normal (sole and
+    instep) runs along the leg, the foot spans ``FOOT_MIN_LENGTH_MM`` across
+    the leg, and no other such bend lies on the foot's side. The best
+    (alignment x flatness) wins.
     """
-    near = np.abs(v_tuv[:, 0] - t_ankle) < 2 * JOINT_WINDOW_MM
-    if not near.any():
+    n, area, centres = mesh.face_normals, mesh.area_faces, mesh.triangles_center
+    t = axis.coordinates(centres)[:, 0]
+    total = area.sum()
+    cands, joints = [], []
+    for t_b, angle, point in bends:
+        sides = (t < t_b, t >= t_b)
+        if min(area[sides[0]].sum(), area[sides[1]].sum()) < SIDE_MIN_AREA * total:
+            continue
+        near = np.abs(t - t_b) < LEG_WINDOW_MM
+        tubes = [_tube_axis(n[sd & near], area[sd & near], _normal_tensor(n[sd & near], area[sd & near])[1][:, 0])
+                 for sd in sides]
+        between = float(np.degrees(np.arccos(min(1.0, abs(tubes[0] @ tubes[1])))))
+        if between < FOOT_MIN_ANGLE_DEG:
+            continue
+        joints.append(t_b)
+        for leg, foot in ((0, 1), (1, 0)):
+            d = tubes[leg]
+            if (area[sides[leg]] @ centres[sides[leg]] - area[sides[leg]].sum() * point) @ d < 0:
+                d = -d  # towards the leg
+            # The foot: the skin beyond the bend along the leg's axis (a split square to the principal
+            # axis would give it a slice of the leg too when that axis runs across the ankle).
+            below = ((centres - point) @ d < 0) & sides[foot]
+            if area[below].sum() < SIDE_MIN_AREA * total:
+                continue
+            w, vecs = _normal_tensor(n[below], area[below])
+            align, flat = abs(vecs[:, 2] @ d), w[2] - w[1]
+            fp = centres[below]
+            across = fp - np.outer(fp @ d, d)
+            across -= across.mean(axis=0)
+            f = np.linalg.svd(across, full_matrices=False)[2][0]
+            length = float(np.ptp(across @ f))
+            height = float(np.ptp(fp @ d))
+            if align < FOOT_MIN_ALIGN or length < FOOT_MIN_LENGTH_MM or height > FOOT_MAX_HEIGHT_MM:
+                continue
+            cands.append((align * flat, t_b, angle, between, leg, d, f, (sides[leg], below), length, align, height))
+    if not cands:
         return None
-    rises = v_tuv[near][:, 1:].mean(axis=0) - v_tuv[:, 1:].mean(axis=0)  # the leg's side, (u, v)
-    side = rises / (np.linalg.norm(rises) + 1e-9)
-    low = near & (((v_tuv[:, 1:] - v_tuv[:, 1:].mean(axis=0)) @ side) < 0)
-    if not low.any():
+    # A foot is an end: no other joint (segments meeting at an angle) on its side.
+    ends = [c for c in cands if not any(o != c[1] and (o < c[1]) == (c[4] == 1) for o in joints)]
+    if not ends:
         return None
-    i = np.flatnonzero(low)[np.argmax(v_tuv[low, 0])]
-    return Landmark("heel", np.asarray(mesh.vertices[i], float), float(v_tuv[i, 0] - axis.t_distal), 0.4,
-                    "skin point furthest from the toes near the ankle, on the sole's side")
+    score, t_b, angle, between, leg, d, f, sides, length, align, height = max(ends, key=lambda c: c[0])
+    leg_c = area[sides[0]] @ centres[sides[0]] / area[sides[0]].sum()
+    foot_c = area[sides[1]] @ centres[sides[1]] / area[sides[1]].sum()
+    f = f - (f @ d) * d
+    f /= np.linalg.norm(f)
+    if (foot_c - leg_c) @ f < 0:
+        f = -f  # towards the toes: the foot reaches further forwards than back (heel)
+    tv = mesh.vertices @ d - leg_c @ d
+    leg_axis = LimbAxis(leg_c, d, f, np.cross(d, f), float(tv.min()), float(tv.max()))
+    facts = {"bend_deg": round(between, 1), "alignment": round(float(align), 2), "flatness": round(float(score / align), 2),
+             "foot_length_mm": round(length, 1), "foot_height_mm": round(height, 1), "foot_side": "distal" if leg == 1 else "proximal"}
+    return leg_axis, facts
+
+
+def _lower_limb(mesh: trimesh.Trimesh, axis: LimbAxis, facts: dict, notes: list[str]) -> Landmarks:
+    """Landmarks of a leg on a foot, along the leg's own ``axis`` (t from the sole): the ankle
+    (malleoli level), heel, toe tip and the knee if the scan reaches it."""
+    v = np.asarray(mesh.vertices, float)
+    tuv = axis.coordinates(v)
+    t0 = axis.t_distal
+    items: dict[str, Landmark] = {}
+    low = int(np.argmin(tuv[:, 0]))
+    items["distal_end"] = Landmark("distal_end", v[low], 0.0, 1.0, "lowest skin point along the leg's axis (the sole)",
+                                   -axis.direction)
+    notes = [*notes, (f"a leg on a foot: the leg's own axis meets the foot's at {facts['bend_deg']:.0f} degrees, the "
+                      f"foot spans {facts['foot_length_mm']:.0f} mm across it; t measured up the leg from the sole")]
+    prof = profile(mesh, axis)
+    per = prof.perimeter_mm
+    ok = per > 0
+    top = axis.t_proximal - 10.0
+    lo, hi = t0 + ANKLE_SEARCH_MM[0], min(t0 + ANKLE_SEARCH_MM[1], top)
+    search = np.flatnonzero(ok & (prof.t >= lo) & (prof.t <= hi))
+    if len(search) == 0:
+        notes.append("no section of the leg above the foot to find the ankle in")
+        return Landmarks("lower", items, notes=tuple(notes), axis=axis)
+    narrow = search[np.argmin(per[search])]
+    below = np.flatnonzero(ok & (prof.t < prof.t[narrow]) & (per > ANKLE_FLARE * per[narrow]))
+    if len(below) == 0:
+        notes.append("the leg does not widen into a foot along its axis: no ankle")
+        return Landmarks("lower", items, notes=tuple(notes), axis=axis)
+    k = int(below.max())
+    t_ankle = float(prof.t[k])
+    sharp = float(np.clip((per[k] - per[narrow]) / per[narrow], 0.0, 1.0))
+    conf = float(np.clip(0.35 + 0.5 * facts["alignment"] * sharp + 0.15 * (facts["bend_deg"] > 60), 0.3, 0.8))
+    above = ok & (prof.t > t_ankle + 10.0) & (prof.t < t_ankle + 40.0)
+    centre = prof.centre[above].mean(axis=0) if above.any() else axis.point(t_ankle)
+    centre = centre + (t_ankle - (centre - axis.origin) @ axis.direction) * axis.direction
+    items["ankle"] = Landmark("ankle", centre, t_ankle - t0, conf,
+                              f"malleoli level: where the leg's section, walking down from its narrowest "
+                              f"({per[narrow]:.0f} mm around, {prof.t[narrow] - t0:.0f} mm above the sole), grows "
+                              f"past {ANKLE_FLARE:g} x into heel and instep", axis.direction.copy())
+    foot = tuv[:, 0] < t_ankle
+    if foot.any():
+        i = np.flatnonzero(foot)[np.argmin(tuv[foot, 1])]
+        items["heel"] = Landmark("heel", v[i], float(tuv[i, 0] - t0), 0.6,
+                                 "the heel's back: the skin point below the ankle furthest behind the leg, away "
+                                 "from the toes", -axis.u)
+        j = np.flatnonzero(foot)[np.argmax(tuv[foot, 1])]
+        items["toe_tip"] = Landmark("toe_tip", v[j], float(tuv[j, 0] - t0), 0.7,
+                                    "the skin point below the ankle furthest forwards (the foot's direction)", axis.u)
+    knee = _knee(prof.t[ok], axis.coordinates(prof.centre[ok]), t_ankle)
+    if knee is not None:
+        t_k, angle, point = knee
+        items["knee"] = Landmark("knee", _world(axis, point), t_k - t0,
+                                 float(np.clip((angle - KNEE_MIN_DEG) / 30.0 + 0.45, 0.45, 0.8)),
+                                 f"the leg's centre line (its sections' centres) turns by {angle:.0f} degrees "
+                                 f"{t_k - t_ankle:.0f} mm above the ankle: the shank's and the thigh's lines meet")
+    else:
+        notes.append(f"no knee: the scan reaches {axis.t_proximal - t_ankle:.0f} mm above the ankle and the leg's "
+                     f"centre line does not turn (by {KNEE_MIN_DEG:g} degrees or more) {KNEE_MIN_MM:g} mm or more "
+                     f"above it")
+    return Landmarks("lower", items, notes=tuple(notes), axis=axis)

@@ -58,6 +58,7 @@ FOREARM_PER_WRIST_PERIMETER = 1.6  # forearm length (wrist to elbow) ~ 1.6 x wri
 MIN_STRETCH_MM = 40.0  # a splint shorter than this along the limb holds nothing
 JOINTS = ("elbow", "knee", "ankle", "joint")  # landmarks a sleeve keeps clear of
 JOINT_MARGIN_MM = 30.0  # a sleeve's rims stay this far from a joint's bend
+ANKLE_MARGIN_MM = 20.0  # a sleeve on a leg starts this far above the malleoli (clear of them and the foot)
 THUMB_SKIN_SAMPLE_MM2 = 0.25  # one thumb-skin sample per this area for the clearance distances
 CORNER_FRACTION = 1.0  # the thumb opening meets the distal rim in a round of this x the strut spacing
 CHORD_MARGIN_MM = 1.5  # rim bars are chords of the cut curve: a 13 mm chord of a 15-20 mm radius sags this much
@@ -141,19 +142,31 @@ def plan_region(scan: trimesh.Trimesh, axis: LimbAxis, profile: Profile, landmar
         facts: dict = {}
         joints = [lm for name, lm in landmarks.items.items() if name in JOINTS]
         if joints and params.trim_distal_mm is None and params.trim_proximal_mm is None:
-            # The longest clear stretch: a sleeve does not cross a joint.
-            cuts = sorted(axis.t_distal + j.t_mm for j in joints)
-            edges = [axis.t_distal, *cuts, axis.t_proximal]
+            # The longest clear stretch: a sleeve does not cross a joint; on a leg it stays above the
+            # malleoli (the foot below the ankle is no place for a sleeve).
+            ankle = landmarks.get("ankle")
+            floor = axis.t_distal if ankle is None else axis.t_distal + ankle.t_mm + ANKLE_MARGIN_MM
+            cuts = sorted(axis.t_distal + j.t_mm for j in joints if j.name != "ankle")
+            cuts = [c for c in cuts if c > floor]
+            edges = [floor, *cuts, axis.t_proximal]
             stretches = [(a + (JOINT_MARGIN_MM if i > 0 else 0.0), b - (JOINT_MARGIN_MM if i < len(cuts) else 0.0))
                          for i, (a, b) in enumerate(itertools.pairwise(edges))]
             a, b = max(stretches, key=lambda s: s[1] - s[0])
             names = ", ".join(f"{j.name} at {j.t_mm:.0f} mm" for j in joints)
             t_distal, t_proximal = max(t_distal, a), min(t_proximal, b)
             if t_proximal - t_distal < MIN_STRETCH_MM:
-                raise InputError(source, f"no hand and only {max(t_proximal - t_distal, 0):.0f} mm of limb between "
+                left = max(t_proximal - t_distal, 0)
+                if ankle is not None and not cuts:
+                    raise InputError(source, f"a foot and only {left:.0f} mm of leg between {ANKLE_MARGIN_MM:g} mm "
+                                             f"above the malleoli (ankle {ankle.t_mm:.0f} mm above the sole) and "
+                                             f"the scan's proximal cut; a sleeve needs {MIN_STRETCH_MM:g} mm: scan "
+                                             f"more of the leg")
+                raise InputError(source, f"no hand and only {left:.0f} mm of limb between "
                                          f"the cut and the joint ({names}); a sleeve needs {MIN_STRETCH_MM:g} mm")
             facts["clear_stretch_mm"] = [round(a - axis.t_distal, 1), round(b - axis.t_distal, 1)]
             facts["joints"] = names
+            if ankle is not None and t_distal == a:
+                facts["distal_rim_from"] = f"{ANKLE_MARGIN_MM:g} mm above the ankle (malleoli level)"
         if t_proximal - t_distal < MIN_STRETCH_MM:
             raise InputError(source, f"a sleeve needs {MIN_STRETCH_MM:g} mm of limb; the cuts leave only "
                                      f"{t_proximal - t_distal:.0f} mm ({t_distal - axis.t_distal:.0f}-"
