@@ -20,10 +20,20 @@ profile of the main branch:
 - ``palmar_crease`` (distal palmar crease): over the MCP joints on the palmar
   side; the palmar side is the one the thumb rests on.
 - ``wrist``: the distal edge of the narrowest stretch proximal of the hand.
-- ``elbow``, ``ankle``, ``joint``: where the centre line of the sections bends
-  by more than ``JOINT_BEND_DEG`` between two straight stretches: an elbow on
-  an arm with a hand, an ankle on a foot (digits without a thumb, the leg
-  rising from it) with its ``heel``, else an unnamed ``joint`` (elbow or knee).
+- ``elbow``, ``joint``: where the centre line of the sections bends by more
+  than ``JOINT_BEND_DEG`` between two straight stretches: an elbow on an arm
+  with a hand, else an unnamed ``joint`` (elbow or knee).
+- A leg on a foot: either side of a bend, the skin's own tube axis (the
+  direction its normals are most nearly perpendicular to). Where a round leg
+  meets, at ``FOOT_MIN_ANGLE_DEG`` or more, a flat foot (its dominant normal,
+  sole and instep, along the leg; ``FOOT_MIN_LENGTH_MM`` across it), the
+  leg's axis replaces the principal one (which runs along the foot or across
+  the ankle) and, along it from the sole: ``ankle`` (malleoli level: where the
+  leg's section, walking down from its narrowest, flares into heel and
+  instep), ``heel`` (its back), ``toe_tip`` and ``knee`` (where the leg's
+  centre line breaks into two straight lines, ``KNEE_MIN_MM`` or more above
+  the ankle). Without such a leg, toes seen at the distal end still name the
+  bend an ``ankle``, with a low confidence.
 
 Every landmark carries a position (mm, scan frame), its axial position ``t_mm``
 from the distal end, a direction where one applies, a confidence in [0, 1]
