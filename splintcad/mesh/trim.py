@@ -198,6 +198,9 @@ def choose_kind(landmarks: Landmarks, params: DesignParams) -> tuple[str, str]:
         return "wrist", (f"auto: a hand with a thumb (web {th.t_mm:.0f} mm from the distal end, confidence "
                          f"{th.confidence:.1f}) and a wrist {landmarks['wrist'].t_mm:.0f} mm from it, so a "
                          f"wrist splint")
+    if landmarks.limb == "lower" and landmarks.get("ankle") is not None:
+        return "sleeve", (f"auto: a leg on a foot (ankle {landmarks['ankle'].t_mm:.0f} mm above the sole), so a "
+                          f"sleeve on the leg above the malleoli")
     why = "no thumb was found" if landmarks.thumb is None else "no wrist was found proximal of the thumb"
     return "sleeve", f"auto: {why}, so a sleeve on the longest clear stretch of the limb"
 
