@@ -15,6 +15,7 @@ overruns its budget inside such a call.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import pickle
 import signal
@@ -145,6 +146,19 @@ class Bounded:
     killed: bool
 
 
+def _capture_streams() -> dict[str, io.StringIO]:
+    """In a forked child: replace ``sys.stdout``/``sys.stderr`` that are not backed by a file
+    descriptor (a caller's ``redirect_stdout``, pytest's capture) by buffers sent back to the parent."""
+    captured = {}
+    for name in ("stdout", "stderr"):
+        try:
+            getattr(sys, name).fileno()
+        except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+            captured[name] = io.StringIO()
+            setattr(sys, name, captured[name])
+    return captured
+
+
 def run_bounded(run: Callable[[], Any], max_seconds: float) -> Bounded:
     """Run ``run()`` in a forked child; kill it ``hard_grace`` after ``max_seconds``.
 
@@ -152,7 +166,8 @@ def run_bounded(run: Callable[[], Any], max_seconds: float) -> Bounded:
     and any tool it started (ccx, prusa-slicer); it dies with this process,
     and SIGINT, SIGTERM and SIGHUP reaching this process are passed on to it,
     so it ends cleanly as it would without a child. ``run()``'s value comes
-    back pickled. Where ``fork`` is missing, or off the main thread (forking a
+    back pickled, with what it printed to in-memory ``sys.stdout``/``sys.stderr``
+    (real file descriptors are shared). Where ``fork`` is missing, or off the main thread (forking a
     threaded host such as a Dask worker risks its locks), ``run()`` runs here
     and the budget stays soft.
     """
@@ -167,9 +182,10 @@ def run_bounded(run: Callable[[], Any], max_seconds: float) -> Bounded:
         try:
             os.setpgid(0, 0)
             die_with_parent()
+            captured = _capture_streams()
             value = run()
             with open(result_path, "wb") as f:
-                pickle.dump(value, f)
+                pickle.dump((value, {name: buf.getvalue() for name, buf in captured.items()}), f)
             code = value if isinstance(value, int) and not isinstance(value, bool) else 0
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else 1
@@ -206,10 +222,12 @@ def run_bounded(run: Callable[[], Any], max_seconds: float) -> Bounded:
                 time.sleep(0.05)
         with contextlib.suppress(ProcessLookupError):
             os.killpg(pid, signal.SIGKILL)  # anything of the child's still running (its workers die with it)
-        value = None
+        value, texts = None, {}
         with contextlib.suppress(OSError, EOFError, pickle.UnpicklingError):
             with open(result_path, "rb") as f:
-                value = pickle.load(f)
+                value, texts = pickle.load(f)
+        for name, text in texts.items():  # what the child printed to this process's in-memory streams
+            getattr(sys, name).write(text)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)

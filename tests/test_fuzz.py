@@ -1,8 +1,10 @@
 """Fuzzing through the command line in process: random meshes, parameter sets and TOML files give a
 passing build or a ``splintcad: error: <file>: <problem>`` (exit 2), never a bug (exit 1).
 
-Bounded: a fixed number of examples from a fixed seed (derandomised), and the mesh builds stop after
-the stages that read arbitrary meshes (load, axis); the heavy stages run on real limbs elsewhere.
+Bounded: a fixed number of examples from a fixed seed (derandomised). Most mesh builds stop after the
+stages that read arbitrary meshes (load, axis); a few limb-sized ones go on through the offset, the
+region, the trim and the remesh (the draft lattice), each under a time budget; the B-rep stages run on
+real limbs elsewhere.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, Phase, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import splintcad.pipeline as pipeline  # noqa: E402
@@ -101,6 +103,70 @@ def test_random_meshes_build_or_give_our_error(suffix, monkeypatch):
             assert sorted(p.name for p in Path(tmp).iterdir()) in ([path.name], sorted([path.name, "out"]))
 
     check()
+
+
+@st.composite
+def limbs(draw):
+    """(vertices, faces) of a limb-sized tube in mm (a capsule, bent or not, cut open at one or both
+    ends, noisy), then spoilt as :func:`meshes` spoils: what the stages after load must survive."""
+    import trimesh
+
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    length, radius = draw(st.floats(150, 320)), draw(st.floats(18, 45))
+    mesh = trimesh.creation.capsule(height=length, radius=radius, count=[24, 24])
+    v, f = np.asarray(mesh.vertices, float).copy(), np.asarray(mesh.faces).copy()
+    bend = draw(st.floats(-0.004, 0.004))  # mm^-1: a joint-like curve of the centre line
+    v[:, 0] += bend * v[:, 2] ** 2
+    v += rng.normal(0, draw(st.sampled_from([0.0, 0.1, 0.5])), v.shape)
+    ends = draw(st.sampled_from(["closed", "one cut", "two cuts"]))
+    centre_z = v[f].mean(axis=1)[:, 2]
+    if ends != "closed":
+        f = f[centre_z < length / 2 - radius * 0.3]
+    if ends == "two cuts":
+        f = f[v[f].mean(axis=1)[:, 2] > -length / 2 + radius * 0.3]
+    if draw(st.booleans()):  # shuffled winding
+        flip = rng.random(len(f)) < draw(st.floats(0, 0.5))
+        f[flip] = f[flip][:, ::-1]
+    if draw(st.booleans()):  # small holes
+        f = f[rng.random(len(f)) > draw(st.floats(0, 0.02))]
+    if draw(st.booleans()):  # debris
+        debris = trimesh.creation.icosphere(1, radius=draw(st.floats(0.5, 5)))
+        offset = len(v)
+        v = np.vstack([v, debris.vertices + rng.uniform(-100, 100, 3)])
+        f = np.vstack([f, debris.faces + offset])
+    angles = rng.normal(size=3)
+    rotation = trimesh.transformations.rotation_matrix(np.linalg.norm(angles), angles)[:3, :3]
+    return v @ rotation.T + rng.uniform(-500, 500, 3), f
+
+
+@pytest.mark.slow
+def test_random_limbs_through_the_draft_stages_build_or_give_our_error(monkeypatch):
+    """Limb-like tubes through load, axis, region, offset, trim and remesh: a draft lattice or our error."""
+    import trimesh
+
+    monkeypatch.setattr(pipeline, "STAGES", pipeline.DRAFT_STAGES)
+    outcomes = []
+
+    # No shrinking: each example costs seconds; the failing example is printed as drawn.
+    @settings(FUZZ, max_examples=4, phases=[Phase.explicit, Phase.reuse, Phase.generate])
+    @given(limbs())
+    def check(mesh):
+        v, f = mesh
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "scan.stl"
+            trimesh.Trimesh(v, f, process=False).export(path)
+            out = Path(tmp) / "out"
+            rc, err = _run(["build", str(path), "-o", str(out), "--max-seconds", "120"])
+            outcomes.append(err.strip().splitlines()[-1] if rc else "built")
+            assert rc in (0, 2), err
+            if rc == 0:
+                assert is_complete(out) and (out / "draft_lattice.obj").stat().st_size > 0
+            else:
+                assert err.strip().splitlines()[-1].startswith(f"splintcad: error: {path}: "), err
+                assert not out.exists()
+
+    check()
+    assert "built" in outcomes, outcomes  # the examples reach the heavy stages, not only refusals
 
 
 @settings(FUZZ, max_examples=15)

@@ -181,6 +181,22 @@ def test_time_budget_kills_a_build_stuck_where_it_cannot_be_interrupted(tmp_path
     assert "Traceback" not in err and not (tmp_path / "new").exists()
 
 
+def test_run_bounded_returns_the_value_and_what_was_printed_to_redirected_streams():
+    import contextlib
+    import io
+
+    from splintcad.guard import run_bounded
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        outcome = run_bounded(lambda: print("built") or print("note", file=sys.stderr) or {"rows": 3}, 30)
+    assert outcome.value == {"rows": 3} and not outcome.killed and outcome.exit_code == 0
+    assert out.getvalue() == "built\n" and err.getvalue() == "note\n"
+    t0 = time.monotonic()
+    outcome = run_bounded(lambda: signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM}) or time.sleep(60), 0.5)
+    assert outcome.killed and outcome.value is None and time.monotonic() - t0 < 10
+
+
 def test_budget_between_stages_in_process(tmp_path):
     """``build(max_seconds=...)`` in process: BudgetError naming the stage, the old folder untouched."""
     from splintcad.errors import BudgetError
