@@ -53,6 +53,7 @@ from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Plane
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pln, gp_Pnt
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_WIRE
 from OCP.TopoDS import TopoDS_Shape, TopoDS_Shell
+from OCP.TopTools import TopTools_IndexedMapOfShape
 
 from ..errors import StageError
 from ..progress import track
@@ -322,6 +323,8 @@ class ClusterResult:
         face_volume_mm3: what its faces other than the cut disks add to the sewn solid (:func:`face_volume`).
         way: how it was built: ``"faces"`` (split hub faces, :func:`_cluster_union`), ``"from_hubs"``,
             ``"batched"`` or ``"one_by_one"``.
+        sewn_face_volumes: what each of its faces that is sewn (all but the planar ones, in the
+            order of the BRep's faces) adds to the volume (:func:`face_volumes`).
     """
 
     brep: bytes
@@ -330,6 +333,7 @@ class ClusterResult:
     direct_hubs: int
     face_volume_mm3: float
     way: str
+    sewn_face_volumes: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -349,11 +353,13 @@ class DirectResult:
         brep: BRep text of a compound of their faces.
         refused: the nodes that cannot be built directly and must be fused.
         face_volume_mm3: what the faces add to the sewn solid (:func:`face_volume`).
+        face_volumes: the same per face, in the order of the BRep's faces.
     """
 
     brep: bytes
     refused: tuple[int, ...]
     face_volume_mm3: float
+    face_volumes: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -365,6 +371,7 @@ class HubsResult:
         volume_mm3: its volume, summed over its faces (:func:`face_volume`).
         mesh_volume_mm3, mesh_pieces: volume and pieces of the mesh union of all bars, for the final check.
         timing: counts and times of the route (clusters, cluster_nodes, direct_hubs, plan_s, hubs_s, sew_s...).
+        face_volumes: what each face of ``shape`` (``subshapes`` order) adds to the volume, or None.
     """
 
     shape: TopoDS_Shape
@@ -372,6 +379,7 @@ class HubsResult:
     mesh_volume_mm3: float
     mesh_pieces: int
     timing: dict
+    face_volumes: np.ndarray | None = None
 
 
 def run_cluster(job: ClusterJob) -> ClusterResult:
@@ -411,12 +419,14 @@ def run_cluster(job: ClusterJob) -> ClusterResult:
 
     def from_faces() -> ClusterResult:
         kept, disks, found = _cluster_union(bars, nodes, cuts, tilt)
-        contribution = face_volume(kept)
+        per_face = face_volumes(kept)
+        contribution = float(per_face.sum())
         vol = contribution + face_volume(disks)
         if found != pieces or abs(vol - mv) > VOLUME_TOLERANCE * mv:
             raise StageError(f"{found} pieces ({pieces} expected), volume {vol:.1f} mm3 vs mesh union "
                              f"{mv:.1f} mm3")
-        return ClusterResult(to_brep(compound(kept)), vol, mv, len(nodes), contribution, "faces")
+        return ClusterResult(to_brep(compound(kept)), vol, mv, len(nodes), contribution, "faces",
+                             tuple(per_face.tolist()))
 
     problems = []
     if direct:  # the hubs' faces split where they cross, no closed solids to fuse
@@ -436,7 +446,10 @@ def run_cluster(job: ClusterJob) -> ClusterResult:
             continue
         why, vol, disks = problem(shape)
         if why is None:
-            return ClusterResult(to_brep(shape), vol, mv, n, vol - face_volume(disks), way.__name__)
+            sewn = face_volumes([f for f in subshapes(shape, TopAbs_FACE)
+                                 if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane])
+            return ClusterResult(to_brep(shape), vol, mv, n, vol - face_volume(disks), way.__name__,
+                                 tuple(sewn.tolist()))
         problems.append(why)
     raise StageError(f"hub of nodes {nodes.tolist()}: " + "; ".join(problems))
 
@@ -444,6 +457,13 @@ def run_cluster(job: ClusterJob) -> ClusterResult:
 # --------------------------------------------------------------------------
 # all clusters, sewn
 # --------------------------------------------------------------------------
+def face_volumes(faces) -> np.ndarray:
+    """(n,) what each of ``faces`` adds to the volume of a solid it bounds (mm^3; see :func:`face_volume`)."""
+    origin = gp_Pnt(0.0, 0.0, 0.0)
+    return np.array([BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), origin, 1e-3).Mass()
+                     for f in faces], float)
+
+
 def face_volume(faces) -> float:
     """What ``faces`` (a list, or a shape: its faces) add to the volume of a solid they bound (mm^3):
     each face's cone to the origin, integrated as OCCT does for a solid (adaptive, to 1e-3).
@@ -467,12 +487,15 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> TopoDS_Shape:
     Raises :class:`StageError` when an edge stays free or is shared by more
     than two faces, or a shell does not bound a solid.
     """
+    return _sew(shapes, faces)[0]
+
+
+def _sew(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_Shape, BRepBuilderAPI_Sewing, list]:
+    """:func:`sew_clusters`, also returning the sewing and the faces given to it, in order."""
     sew = BRepBuilderAPI_Sewing(SEW_TOLERANCE_MM)
-    for shape in shapes:
-        for f in subshapes(shape, TopAbs_FACE):
-            if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane:
-                sew.Add(f)
-    for f in faces:
+    added = [f for shape in shapes for f in subshapes(shape, TopAbs_FACE)
+             if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane] + list(faces)
+    for f in added:
         sew.Add(f)
     sew.Perform()
     if sew.NbFreeEdges() or sew.NbMultipleEdges():
@@ -485,7 +508,33 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> TopoDS_Shape:
         if not BRepLib.OrientClosedSolid_s(sol):
             raise StageError("a sewn shell does not bound a solid")
         solids.append(sol)
-    return compound(solids)  # a compound even for one solid, like a fuse result (build123d's Part wants one)
+    # A compound even for one solid, like a fuse result (build123d's Part wants one).
+    return compound(solids), sew, added
+
+
+def sewn_volumes(shape: TopoDS_Shape, sew: BRepBuilderAPI_Sewing, added: list, volumes) -> np.ndarray | None:
+    """(n,) what each face of the sewn ``shape`` (in ``subshapes`` order) adds to its volume, from the
+    ``volumes`` of the ``added`` faces they were sewn from; None when they do not add up to the same
+    total (a face the sewing turned over)."""
+    sewn = TopTools_IndexedMapOfShape()
+    value = []
+    for f, v in zip(added, volumes):
+        g = sew.Modified(f) if sew.IsModified(f) else f
+        sewn.Add(g)
+        # The same face the other way round adds the opposite.
+        value.append(v if g.Orientation() == f.Orientation() else -v)
+    out = []
+    for f in subshapes(shape, TopAbs_FACE):
+        i = sewn.FindIndex(f)
+        if i == 0:
+            return None
+        g = sewn.FindKey(i)
+        out.append(value[i - 1] if f.Orientation() == g.Orientation() else -value[i - 1])
+    out = np.array(out, float)
+    total = float(np.sum(volumes))
+    if len(out) != len(added) or abs(out.sum() - total) > 1e-9 * max(abs(total), 1.0):
+        return None
+    return out
 
 
 def _direct_hub(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | None = None,
@@ -515,7 +564,8 @@ def run_direct(job: DirectJob) -> DirectResult:
             faces += _direct_hub(bars, node, cut, tilt=tilt)[0]
         except NotDirect:
             refused.append(node)
-    return DirectResult(to_brep(compound(faces)), tuple(refused), face_volume(faces))
+    per_face = face_volumes(faces)
+    return DirectResult(to_brep(compound(faces)), tuple(refused), float(per_face.sum()), tuple(per_face.tolist()))
 
 
 DIRECT_BATCH = 8
@@ -571,7 +621,9 @@ def fuse_hubs(bars: BarSet, workers: int,
             pool.shutdown()
     t = time.perf_counter()
     faces = [f for d in direct_done for f in subshapes(from_brep(d.brep), TopAbs_FACE)]
-    shape = sew_clusters([from_brep(p.brep) for p in parts], faces)
+    shape, sew, added = _sew([from_brep(p.brep) for p in parts], faces)
     volume = sum(p.face_volume_mm3 for p in parts) + sum(d.face_volume_mm3 for d in direct_done)
+    per_face = [v for p in parts for v in p.sewn_face_volumes] + [v for d in direct_done for v in d.face_volumes]
     timing["sew_s"] = round(time.perf_counter() - t, 2)
-    return HubsResult(shape, volume, mesh[0], mesh[1], timing)
+    return HubsResult(shape, volume, mesh[0], mesh[1], timing,
+                      sewn_volumes(shape, sew, added, per_face) if len(per_face) == len(added) else None)

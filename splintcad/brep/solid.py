@@ -62,6 +62,9 @@ class SolidResult:
         route: the route's own counts and times, e.g. for the hubs ``clusters``,
             ``cluster_nodes`` (nodes whose hubs are fused with others'),
             ``direct_hubs`` (one-node hubs built without a boolean), ``hubs_s``, ``sew_s``.
+        face_volumes: what each face of ``part`` (OCCT's face order) adds to its volume (mm^3, from
+            the origin, integrated to 1e-3 each by the workers), when the route measured them; the
+            split uses them for the faces it leaves as they are.
     """
 
     part: object
@@ -74,6 +77,7 @@ class SolidResult:
     method: str
     attempts: tuple[str, ...] = ()
     route: dict = field(default_factory=dict)
+    face_volumes: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def volume_error(self) -> float:
@@ -181,5 +185,5 @@ def build_solid(
         part = Part(shape)
         part.label = "splint"
         return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, label, tuple(failures),
-                           result.timing)
+                           result.timing, getattr(result, "face_volumes", None))
     raise StageError("could not fuse the lattice into a valid solid:\n  " + "\n  ".join(failures))

@@ -75,8 +75,8 @@ BOX_TOLERANCE_MM = 0.05
 #: A classification point this close (mm) to another solid's boundary cannot be classified.
 CLASSIFY_TOLERANCE_MM = 1e-6
 #: Relative error bound of the volume integrals of the local faces and their pieces (adaptive).
-PIECE_REL_ERROR = 1e-6
-#: The same for the faces far from the holders and the gap (cheaper: most of the faces).
+PIECE_REL_ERROR = 1e-4
+#: The same for the lattice's faces when the B-rep builder did not measure them (most of the faces).
 FAR_REL_ERROR = 1e-3
 
 
@@ -281,12 +281,13 @@ def _solid(faces: list) -> TopoDS_Shape:
 
 def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Shape],
                 cutters: Sequence[TopoDS_Shape | None], plane, gap_mm: float,
-                max_fragment_fraction: float = 0.01) -> LocalSplit:
+                max_fragment_fraction: float = 0.01, face_volumes: np.ndarray | None = None) -> LocalSplit:
     """``lattice`` (a solid of ``bars``) united with ``holders``, each holder's cutter (or None) cut out
     again, and split into top (+normal side of ``plane``) and bottom with a slab ``gap_mm`` thick removed.
 
     Each side keeps its largest solid; smaller ones (crumbs, below ``max_fragment_fraction`` of it)
-    are dropped and reported. Raises :class:`StageError` when a check fails (see the module).
+    are dropped and reported. ``face_volumes`` (mm^3, optional): what each face of ``lattice`` (in
+    ``subshapes(lattice, TopAbs_FACE)`` order) adds to its volume, as the B-rep builder measured it. Raises :class:`StageError` when a check fails (see the module).
     """
     if gap_mm <= 0:
         raise StageError("local split: needs a gap > 0 (two planes)")
@@ -355,13 +356,19 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     pieces = TopTools_IndexedMapOfShape()
     origin: dict[int, set] = {}
 
+    whole: dict[int, int] = {}  # piece index -> the local lattice face it is, unsplit
+
     def add(face, tag, split=True):
-        for part in (_images(op, face) if split else [face]):
+        images = _images(op, face) if split else [face]
+        for part in images:
             i = pieces.Add(part)
             origin.setdefault(i, set()).add(tag)
+        return i if len(images) == 1 and images[0] is face else None
 
-    for f in local_faces:
-        add(f, ("lattice", -1))
+    for j, f in enumerate(local_faces):
+        i = add(f, ("lattice", -1))
+        if i is not None:
+            whole[i - 1] = int(local_idx[j])
     for kind, k, (sf, split) in tool_faces:
         for f, s in zip(sf, split):
             add(f, (kind, k), s)
@@ -392,6 +399,8 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     inside_lattice = depth > 0
     boundary = []  # (face oriented for the union, side: +1 top, -1 bottom, 0 gap, from the lattice?)
     caps: dict[int, list] = {0: [], 1: []}
+    kept = [False] * count
+    boundary_part: list[int] = []  # the piece index of each boundary entry
     for i, (face, kind) in enumerate(zip(parts, kinds)):
         if "cap" in kind:
             if len(kind) > 1 or in_holder[i] == ON or in_cutter[i] == ON:
@@ -414,41 +423,58 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
             if in_holder[i] == ON or in_cutter[i] == ON:
                 raise StageError("local split: a lattice face touches a holder without crossing it")
             keep, oriented = in_holder[i] == OUT and in_cutter[i] == OUT, face
+        kept[i] = keep
         if keep:
             side = 0 if abs(h[i]) < half else (1 if h[i] > 0 else -1)
             boundary.append((oriented, side, "lattice" in kind))
+            boundary_part.append(i)
     unfused = tuple(k for k in range(len(holders))
                     if not any(inside_lattice[i] for i, tg in enumerate(tags) if ("holder", k) in tg))
     times["keep"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    piece_vol = _face_volumes([f for f, _, _ in boundary], PIECE_REL_ERROR)
-    cap_vol = {k: _face_volumes(v, PIECE_REL_ERROR) for k, v in caps.items()}
-    far_vol = np.zeros(len(faces))
-    far_vol[far] = _face_volumes([faces[i] for i in np.nonzero(far)[0].tolist()], FAR_REL_ERROR)
-    local_vol = float(_face_volumes(local_faces, PIECE_REL_ERROR).sum())
-    lattice_pieces = [f for f, kind in zip(parts, kinds) if kind == {"lattice"}]
-    lattice_pieces_vol = float(_face_volumes(lattice_pieces, PIECE_REL_ERROR).sum())
-    kept_lattice = np.array([is_lattice for _, _, is_lattice in boundary], bool)
     sides = np.array([s for _, s, _ in boundary], int)
-    # The union without the gap: the lattice's volume, less its local pieces inside holders and
-    # cutters, plus the holders' and cutters' pieces on the union's boundary. Its difference from
-    # top + bottom + gap + crumbs is that of the local faces from their pieces.
-    unsplit = float(far_vol.sum() + local_vol - (lattice_pieces_vol - piece_vol[kept_lattice].sum())
-                    + piece_vol[~kept_lattice].sum())
-    gap = float(piece_vol[sides == 0].sum() - cap_vol[0].sum() - cap_vol[1].sum())
-    times["volumes"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    out, volumes, dropped, near = {}, {}, {}, {}
+    groups, side_lists = {}, {}
     for name, sign, far_mask, cap in (("top", 1, far_top, 0), ("bottom", -1, far_bottom, 1)):
         far_idx = np.nonzero(far_mask)[0].tolist()
         mine = [k for k, s in enumerate(sides.tolist()) if s == sign]
+        side_lists[name] = (far_idx, mine, cap)
+        groups[name] = _components([faces[i] for i in far_idx] + [boundary[k][0] for k in mine] + caps[cap],
+                                   holder_boxes)
+    new = compound([f for f, _, _ in boundary] + caps[0] + caps[1])
+    if not BRepCheck_Analyzer(new, True, True).IsValid():
+        raise StageError("local split: BRepCheck finds a split face invalid")
+    times["assemble"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    # A local lattice face the fuse left whole adds what the B-rep builder measured; the rest is integrated.
+    piece_vol = np.zeros(len(boundary))
+    known = np.array([boundary_part[k] in whole and face_volumes is not None for k in range(len(boundary))], bool)
+    if known.any():
+        piece_vol[known] = np.asarray(face_volumes, float)[[whole[boundary_part[k]] for k in np.nonzero(known)[0]]]
+    piece_vol[~known] = _face_volumes([boundary[k][0] for k in np.nonzero(~known)[0].tolist()], PIECE_REL_ERROR)
+    cap_vol = {k: _face_volumes(v, PIECE_REL_ERROR) for k, v in caps.items()}
+    if face_volumes is not None and len(face_volumes) == len(faces):
+        lattice_vol = np.asarray(face_volumes, float)
+    else:
+        lattice_vol = np.zeros(len(faces))
+        lattice_vol[far] = _face_volumes([faces[i] for i in np.nonzero(far)[0].tolist()], FAR_REL_ERROR)
+        lattice_vol[local] = _face_volumes(local_faces, FAR_REL_ERROR)
+    far_vol = np.where(far, lattice_vol, 0.0)
+    dropped_lattice = [f for f, kind, keep in zip(parts, kinds, kept) if kind == {"lattice"} and not keep]
+    kept_lattice = np.array([is_lattice for _, _, is_lattice in boundary], bool)
+    # The union without the gap: the lattice's volume, less its local pieces inside holders and
+    # cutters, plus the holders' and cutters' pieces on the union's boundary. Its difference from
+    # top + bottom + gap + crumbs is that of the local faces from their pieces.
+    unsplit = float(lattice_vol.sum() - _face_volumes(dropped_lattice, PIECE_REL_ERROR).sum()
+                    + piece_vol[~kept_lattice].sum())
+    gap = float(piece_vol[sides == 0].sum() - cap_vol[0].sum() - cap_vol[1].sum())
+    out, volumes, dropped, near = {}, {}, {}, {}
+    for name, (far_idx, mine, cap) in side_lists.items():
         side_faces = [faces[i] for i in far_idx] + [boundary[k][0] for k in mine] + caps[cap]
         side_vols = np.concatenate([far_vol[far_idx], piece_vol[mine], cap_vol[cap]])
         index = {id(f): v for f, v in zip(side_faces, side_vols)}
-        solids = sorted(((g, float(sum(index[id(f)] for f in g))) for g in _components(side_faces, holder_boxes)),
-                        key=lambda s: -s[1])
+        solids = sorted(((g, float(sum(index[id(f)] for f in g))) for g in groups[name]), key=lambda s: -s[1])
         main, rest = solids[0], [v for _, v in solids[1:]]
         if main[1] <= 0:
             raise StageError(f"local split: {name} has no volume")
@@ -459,9 +485,6 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
         volumes[name] = main[1]
         dropped[name] = rest
         near[name] = [boundary[k][0] for k in mine] + caps[cap]
-    new = compound([f for f, _, _ in boundary] + caps[0] + caps[1])
-    if not BRepCheck_Analyzer(new, True, True).IsValid():
-        raise StageError("local split: BRepCheck finds a split face invalid")
-    times["assemble"] = time.perf_counter() - t
+    times["volumes"] = time.perf_counter() - t
     return LocalSplit(out["top"], out["bottom"], volumes, unsplit, gap, dropped, len(local_faces), len(faces),
                       unfused, near, {k: round(v, 3) for k, v in times.items()})

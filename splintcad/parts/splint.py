@@ -429,7 +429,8 @@ def _split_parts(solid: Any, placed: list, placements: list, recut: list, plane:
     holders = [h.part.wrapped for h in placed]
     seconds: dict[str, float] = {}
     if local:
-        loc = split_local(solid.part.wrapped, bars, holders, recut, plane, params.split_gap_mm)
+        loc = split_local(solid.part.wrapped, bars, holders, recut, plane, params.split_gap_mm,
+                          face_volumes=getattr(solid, "face_volumes", None))
         if loc.unfused:
             names = ", ".join(placements[k].name for k in loc.unfused)
             raise StageError(f"{names}: not fused to the bars (no part of it lies inside them)")
