@@ -94,13 +94,13 @@ def _fitted(setup, skin, per_side=2):
 
 
 def test_conformal_holders_follow_the_skin_and_touch_bars(setup):
-    """On the tube the underside is a cylinder 0.5 mm off the skin: the fit is the skin's own radius."""
+    """On the tube the underside follows the skin 0.5 mm off it: planar triangles on nodes 3 mm apart,
+    which leave at most their sagitta (3^2 / (8 x 23.5) = 0.05 mm, and twice that across a diagonal) above it."""
     lattice, axis, skin, h = setup
     sd = SkinDistance.of(skin)
     for q, part, facts in _fitted(setup, sd):
         assert q.bars_touched >= 1 and q.slide_mm == 0
-        # the skin offset by 0.5 is a cylinder of 23.5 mm; the quadric fit sees a slightly tighter one
-        assert facts["underside"] == "cylinder" and facts["underside_radius_mm"] == pytest.approx(23.5, abs=1.5)
+        assert facts["underside"] == "mesh" and facts["underside_gap_mm"] < 0.2
         assert facts["measured_skin_clearance_mm"] == pytest.approx(0.5, abs=0.05)
         assert part_skin_clearance(part, sd) >= 0.45
         assert len(part.solids()) == 1 and part.is_valid

@@ -146,8 +146,8 @@ def test_a_tight_cluster_is_built_from_its_hubs_faces(tight):
     assert np.isnan(cut).all() and (label == 0).all()
     owner = hubs._owners(bars, nodes)
     assert (owner >= 0).all()  # every bar carried by one of its ends
-    text, vol, mesh_vol, direct, contribution, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))
-    _, fused_vol, _, none, _, fused_way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, False, None)))
+    text, vol, mesh_vol, direct, contribution, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))[:6]
+    _, fused_vol, _, none, _, fused_way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, False, None)))[:6]
     assert (way, fused_way, direct, none) == ("faces", "batched", len(nodes), 0)
     assert vol == contribution  # no bar leaves the cluster: no cut disks
     assert vol == pytest.approx(fused_vol, rel=1e-6) and vol == pytest.approx(mesh_vol, rel=1e-3)
@@ -168,8 +168,8 @@ def test_a_tight_cluster_is_fused_from_direct_hubs(tight, monkeypatch):
     the fuse of its primitives."""
     bars, cut, nodes = tight
     monkeypatch.setattr(hubs, "_cluster_union", _no_union)
-    text, vol, mesh_vol, direct, _, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))
-    _, fused_vol, _, none, _, _ = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, False, None)))
+    text, vol, mesh_vol, direct, _, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))[:6]
+    _, fused_vol, _, none, _, _ = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, False, None)))[:6]
     assert way == "from_hubs" and none == 0 and direct == len(nodes)
     shape = occ.from_brep(text)
     assert occ.is_valid(shape) and len(occ.solids_of(shape)) == 1
@@ -183,7 +183,7 @@ def test_a_cluster_whose_split_faces_are_wrong_is_fused(tight, monkeypatch):
     _, cut, nodes = tight
     real = hubs.union_faces
     monkeypatch.setattr(hubs, "union_faces", lambda hub_list, cut_edges: real(hub_list[1:], cut_edges))
-    *_, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))
+    *_, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))[:6]
     assert way == "from_hubs"
 
 
@@ -199,7 +199,7 @@ def test_a_cluster_whose_hub_fuse_is_wrong_is_fused_from_primitives(tight, monke
 
     monkeypatch.setattr(hubs, "_cluster_union", _no_union)
     monkeypatch.setattr(hubs, "_cluster_solids", one_hub_left_out)
-    text, vol, mesh_vol, direct, _, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))
+    text, vol, mesh_vol, direct, _, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))[:6]
     assert direct == 0 and way == "batched"  # the primitives' fuse was kept
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
 

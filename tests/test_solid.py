@@ -316,7 +316,7 @@ def test_a_cluster_with_bare_spheres_and_a_loose_bar_is_built_from_split_faces()
     owner = hubs._owners(bars, nodes)
     bare = [v for v in nodes.tolist() if not len(hubs._hub_bars(bars, v, cut, owner, tilt)[0])]
     assert len(nodes) > 10 and bare and (owner == LOOSE).any()
-    text, vol, mesh_vol, direct, _, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, tilt)))
+    text, vol, mesh_vol, direct, _, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, tilt)))[:6]
     fused = occ.fuse(hubs._cluster_solids(bars, nodes, cut, tilt)[0])  # the hubs closed and fused
     assert (way, direct) == ("faces", len(nodes))
     assert vol == pytest.approx(occ.volume_and_centre(fused)[0], rel=1e-6)

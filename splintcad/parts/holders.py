@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from ..brep.occ import compound, solids_of
+from ..brep.occ import compound, solids_of, subshapes
 from ..errors import StageError
 from ..lattice.lattice import Lattice
 from ..mesh.axis import LimbAxis
@@ -368,31 +368,32 @@ def conform(placed: Any, placement: Placement, skin: Any, clearance_mm: float,
     """The placed holder's part with its skin-facing side ``clearance_mm`` outside the skin.
 
     Under the template's footprint a block reaching down past the skin is
-    added, then everything below an analytic surface fitted to the heights of
-    :func:`underside_heights` (the skin's offset by ``clearance_mm``) and
-    never below them (:func:`underside_cylinder`: a cylinder round the limb,
-    tilted along it, or a plane) is cut away: the underside follows the skin,
-    lower than the template's own where the skin falls away (so it reaches
-    the bars), higher where it rises. Analytic faces keep the booleans with
-    the bars fast (a B-spline underside made the fuse several times slower). Where
+    added, then everything below a surface of planar triangles on the heights
+    of :func:`underside_heights` (the skin's offset by ``clearance_mm``), raised
+    until it is never below them (:func:`underside_mesh`), is cut away: the
+    underside follows the skin round and along the limb, lower than the
+    template's own where the skin falls away (so it reaches the bars), higher
+    where it rises. Planar faces keep the fuse with the bars fast (their
+    intersections with cylinders and spheres are conics; a cylindrical
+    underside made it about twice as slow, a B-spline one several times). Where
     the skin is steep, a wall beside a column can come closer to the skin
     than the column's own height says; then the surface is fitted further
-    out (:data:`WIDEN_MM` more) until the measured part clears
-    ``clearance_mm - tolerance_mm``. Returns the part (build123d, one solid)
-    and facts (mm): the underside's lowest and highest local z, the extra
-    offset used, the measured clearance, and ``"fit"`` (the
-    :func:`underside_cylinder` fit, for :func:`embedding`).
+    out (:data:`WIDEN_MM` more) until the holder's underside and walls
+    (:func:`fitted_clearance`) clear ``clearance_mm - tolerance_mm``. Returns
+    the part (build123d, one solid) and facts (mm): the underside's lowest and
+    highest local z, the extra offset used, the largest gap left above the
+    offset surface, the measured clearance, and ``"fit"`` (the
+    :func:`underside_mesh` fit, for :func:`embedding`).
     """
     for extra in WIDEN_MM[:max_widen + 1]:
         gx, gy, heights = underside_heights(placement, placed.template, skin, clearance_mm + extra)
         part, fit = _cut_to(placed, placement, gx, gy, heights)
-        measured = part_skin_clearance(part, skin)
+        measured = fitted_clearance(placement, placed.template, fit, skin)
         if measured >= clearance_mm - tolerance_mm:
             break
     return part, {"underside_min_z_mm": round(float(heights.min()), 4),
                   "underside_max_z_mm": round(float(heights.max()), 4), "underside_extra_mm": extra,
-                  "underside": fit["kind"], "underside_radius_mm": round(fit.get("radius", float("inf")), 3),
-                  "underside_gap_mm": round(fit["gap_mm"], 4),
+                  "underside": fit["kind"], "underside_gap_mm": round(fit["gap_mm"], 4),
                   "measured_skin_clearance_mm": round(measured, 4), "fit": fit}
 
 
@@ -424,8 +425,86 @@ def underside_cylinder(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> dict:
     return {"kind": "plane", "z0": a + lift, "slope": b, "slope_y": c, "gap_mm": float(np.max(model + lift - z))}
 
 
+#: Spacing (mm) of the nodes of a holder's triangulated underside (every third grid point).
+UNDERSIDE_NODE_STEP = 3
+
+
+def _tin_z(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The height field of triangles over the grid (xs, ys) with node heights zs (each cell split
+    along its (0,0)-(1,1) diagonal), at local (x, y); clamped to the grid."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    i = np.clip(np.searchsorted(xs, x, side="right") - 1, 0, len(xs) - 2)
+    j = np.clip(np.searchsorted(ys, y, side="right") - 1, 0, len(ys) - 2)
+    s = np.clip((x - xs[i]) / (xs[i + 1] - xs[i]), 0.0, 1.0)
+    t = np.clip((y - ys[j]) / (ys[j + 1] - ys[j]), 0.0, 1.0)
+    z00, z10, z01, z11 = zs[i, j], zs[i + 1, j], zs[i, j + 1], zs[i + 1, j + 1]
+    return np.where(s >= t, z00 + s * (z10 - z00) + t * (z11 - z10), z00 + s * (z11 - z01) + t * (z01 - z00))
+
+
+def underside_mesh(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray, step: int = UNDERSIDE_NODE_STEP) -> dict:
+    """The triangulated underside over the local grid heights gz at (gx, gy), never below them.
+
+    Nodes on every ``step``-th grid point (and the last), planar triangles between; the whole
+    surface is raised until no grid height is above it. Planar faces keep the fuse with the
+    bars' cylinders and spheres cheap (their intersections are conics), and the nodes follow the
+    skin both round and along the limb. Returns ``{"kind": "mesh", "x", "y", "z"}`` (node
+    coordinates, mm) and ``"gap_mm"``: the largest distance (along z) left above a grid height.
+    """
+    nx, ny = gz.shape
+    ix = np.unique(np.r_[np.arange(0, nx, step), nx - 1])
+    iy = np.unique(np.r_[np.arange(0, ny, step), ny - 1])
+    xs, ys = gx[ix, 0], gy[0, iy]
+    zs = gz[np.ix_(ix, iy)].astype(float)
+    model = _tin_z(xs, ys, zs, gx, gy)
+    zs = zs + float(np.max(gz - model))
+    return {"kind": "mesh", "x": xs, "y": ys, "z": zs, "gap_mm": float(np.max(_tin_z(xs, ys, zs, gx, gy) - gz))}
+
+
+def _below_mesh(fit: dict, bottom_z: float):
+    """The solid under a triangulated underside (:func:`underside_mesh`) down to ``bottom_z``, local frame (OCCT)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakePolygon, BRepBuilderAPI_MakeSolid, \
+        BRepBuilderAPI_Sewing
+    from OCP.BRepLib import BRepLib
+    from OCP.gp import gp_Pnt
+    from OCP.TopAbs import TopAbs_SHELL
+
+    xs, ys, zs = fit["x"], fit["y"], fit["z"]
+
+    def face(points):
+        poly = BRepBuilderAPI_MakePolygon()
+        for p in points:
+            poly.Add(gp_Pnt(*map(float, p)))
+        poly.Close()
+        return BRepBuilderAPI_MakeFace(poly.Wire(), True).Face()
+
+    top = lambda i, j: (xs[i], ys[j], zs[i, j])  # noqa: E731
+    sew = BRepBuilderAPI_Sewing(1e-6)
+    for i in range(len(xs) - 1):
+        for j in range(len(ys) - 1):
+            sew.Add(face([top(i, j), top(i + 1, j), top(i + 1, j + 1)]))
+            sew.Add(face([top(i, j), top(i + 1, j + 1), top(i, j + 1)]))
+    nx, ny = len(xs) - 1, len(ys) - 1
+    for side in (0, 1):  # the four walls, each one planar polygon, and the bottom
+        j = side * ny
+        sew.Add(face([top(i, j) for i in range(nx + 1)] + [(xs[-1], ys[j], bottom_z), (xs[0], ys[j], bottom_z)]))
+        i = side * nx
+        sew.Add(face([top(i, j) for j in range(ny + 1)] + [(xs[i], ys[-1], bottom_z), (xs[i], ys[0], bottom_z)]))
+    sew.Add(face([(xs[0], ys[0], bottom_z), (xs[-1], ys[0], bottom_z), (xs[-1], ys[-1], bottom_z),
+                  (xs[0], ys[-1], bottom_z)]))
+    sew.Perform()
+    shells = subshapes(sew.SewedShape(), TopAbs_SHELL)
+    if len(shells) != 1 or sew.NbFreeEdges():
+        raise StageError("the triangulated underside of a holder does not close")
+    solid = BRepBuilderAPI_MakeSolid(shells[0]).Solid()
+    if not BRepLib.OrientClosedSolid_s(solid):
+        raise StageError("the triangulated underside of a holder does not bound a solid")
+    return solid
+
+
 def underside_z(fit: dict, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Local z (mm) of a fitted underside (:func:`underside_cylinder`) over local (x, y)."""
+    """Local z (mm) of a fitted underside (:func:`underside_mesh` or :func:`underside_cylinder`) over local (x, y)."""
+    if fit["kind"] == "mesh":
+        return _tin_z(fit["x"], fit["y"], fit["z"], x, y)
     if fit["kind"] == "cylinder":
         return fit["z0"] + fit["slope"] * x + np.sqrt(np.maximum(fit["radius"] ** 2 - (y - fit["y"]) ** 2, 0.0))
     return fit["z0"] + fit["slope"] * x + fit["slope_y"] * y
@@ -453,21 +532,25 @@ def embedding(placement: Placement, template: Any, fit: dict, nodes: np.ndarray,
     return float(depth[inside].max())
 
 
-def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> tuple[Any, dict]:
-    """The placed holder fused with a block under its footprint and cut below the analytic surface
-    :func:`underside_cylinder` fits to the local grid heights (gx, gy, gz); (one build123d solid, fit)."""
+def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray,
+            mesh: bool = True) -> tuple[Any, dict]:
+    """The placed holder fused with a block under its footprint and cut below the surface fitted to
+    the local grid heights (gx, gy, gz): triangulated (:func:`underside_mesh`), or with ``mesh=False``
+    the analytic :func:`underside_cylinder`; (one build123d solid, fit)."""
     import build123d as bd
     from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 
     template = placed.template
-    fit = underside_cylinder(gx, gy, gz)
+    fit = underside_mesh(gx, gy, gz) if mesh else underside_cylinder(gx, gy, gz)
     (x0, x1), (y0, y1), (z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
     bottom = float(gz.min()) - 1.0
     top = min(z0 + 0.5 * (z1 - z0), max(z0 + 0.5, float(gz.max()) + 0.5))
     block = bd.Pos(0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (bottom + top)) * bd.Box(x1 - x0, y1 - y0, top - bottom)
     span = 2.0 * (x1 - x0 + y1 - y0) + 40.0
-    tilt = float(np.degrees(np.arctan(fit["slope"])))  # rotation about local -Y raising +x
-    if fit["kind"] == "cylinder":
+    tilt = float(np.degrees(np.arctan(fit.get("slope", 0.0))))  # rotation about local -Y raising +x
+    if fit["kind"] == "mesh":
+        below = bd.Solid(_below_mesh(fit, bottom - 2.0))
+    elif fit["kind"] == "cylinder":
         # Everything inside the cylinder (the limb's side of the underside) is cut away.
         below = (bd.Pos(0, fit["y"], fit["z0"]) * bd.Rot(0, -tilt, 0) * bd.Rot(0, 90, 0)
                  * bd.Cylinder(fit["radius"], span))
@@ -487,6 +570,34 @@ def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, g
     part = bd.Part(compound(solids))  # a bare solid in a build123d 0.10 Part reports volume 0
     part.label = placed.part.label
     return part, fit
+
+
+#: Spacing (mm) of the points on a fitted holder's underside and walls whose skin distance is measured.
+CLEARANCE_SAMPLE_MM = 0.5
+
+
+def fitted_clearance(placement: Placement, template: Any, fit: dict, skin: Any,
+                     step_mm: float = CLEARANCE_SAMPLE_MM) -> float:
+    """Smallest signed distance (mm) from the skin of a fitted holder's skin-facing surfaces: its
+    underside (the fitted surface over the footprint) and its four walls from there up to its top,
+    sampled every ``step_mm`` (vectorised). The walls are taken as the footprint's sides, so
+    chamfers only make the true clearance larger."""
+    (x0, x1), (y0, y1), (_z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
+    xs = np.linspace(x0, x1, max(2, int(math.ceil((x1 - x0) / step_mm)) + 1))
+    ys = np.linspace(y0, y1, max(2, int(math.ceil((y1 - y0) / step_mm)) + 1))
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    under = np.stack([gx.ravel(), gy.ravel(), underside_z(fit, gx.ravel(), gy.ravel())], axis=1)
+    rim = np.concatenate([np.stack([xs, np.full_like(xs, y), ], axis=1) for y in (y0, y1)]
+                         + [np.stack([np.full_like(ys, x), ys], axis=1) for x in (x0, x1)])
+    zb = underside_z(fit, rim[:, 0], rim[:, 1])
+    levels = np.linspace(0.0, 1.0, max(2, int(math.ceil((z1 - zb.min()) / step_mm)) + 1))
+    wz = zb[:, None] + levels[None, :] * np.maximum(z1 - zb, 0.0)[:, None]
+    walls = np.concatenate([np.repeat(rim, len(levels), axis=0), wz.reshape(-1, 1)], axis=1)
+    local = np.concatenate([under, walls])
+    y_axis = np.cross(placement.z_axis, placement.x_axis)
+    world = (placement.origin + local[:, :1] * placement.x_axis + local[:, 1:2] * y_axis
+             + local[:, 2:] * placement.z_axis)
+    return float(skin.distance(world).min())
 
 
 def part_skin_clearance(part: Any, skin: Any, tolerance_mm: float = 0.05) -> float:
