@@ -13,6 +13,7 @@ from typing import Iterable, Sequence
 
 import build123d as bd
 
+from ..brep.occ import from_brep, to_brep
 from ..params import NODE_RADIUS_FACTOR
 
 Vec3 = tuple[float, float, float]
@@ -71,6 +72,12 @@ class Holder:
     cutter: bd.Part | None = None
     loose_parts: tuple[bd.Part, ...] = ()
     hardware: tuple[str, ...] = ()
+
+    def __reduce__(self):
+        # Parts as BRep text: build123d's own pickling fails on some (BinTools_ShapeSet::ReadGeometry).
+        return (_holder_from, (self.name, _dump(self.part), self.hole_axes, self.straddles_split, self.side,
+                               self.x_extent_mm, self.y_extent_mm, self.z_extent_mm, _dump(self.cutter),
+                               tuple(_dump(p) for p in self.loose_parts), self.hardware))
 
     @property
     def footprint_mm(self) -> tuple[float, float]:
@@ -213,6 +220,37 @@ class PlacedHolder:
     @property
     def name(self) -> str:
         return self.template.name
+
+    def __reduce__(self):
+        # Parts as BRep text (see Holder.__reduce__); the location from its origin and frame.
+        origin = tuple(self.location.position)
+        return (_placed_from, (self.template, origin, self.frame, _dump(self.part), self.hole_axes,
+                               _dump(self.cutter), tuple(_dump(p) for p in self.loose_parts)))
+
+
+def _dump(part: bd.Part | None) -> tuple[bytes, str | None] | None:
+    """A part as (BRep text, label), for pickling."""
+    return None if part is None else (to_brep(part.wrapped), part.label)
+
+
+def _load(data: tuple[bytes, str | None] | None) -> bd.Part | None:
+    if data is None:
+        return None
+    part = bd.Part(from_brep(data[0]))
+    part.label = data[1]
+    return part
+
+
+def _holder_from(name, part, hole_axes, straddles_split, side, x, y, z, cutter, loose, hardware) -> "Holder":
+    """Unpickle a :class:`Holder` (see its ``__reduce__``)."""
+    return Holder(name, _load(part), hole_axes, straddles_split, side, x, y, z, _load(cutter),
+                  tuple(_load(p) for p in loose), hardware)
+
+
+def _placed_from(template, origin, frame, part, hole_axes, cutter, loose) -> "PlacedHolder":
+    """Unpickle a :class:`PlacedHolder` (see its ``__reduce__``)."""
+    return PlacedHolder(template, frame_location(origin, frame[0], frame[2]), frame, _load(part), hole_axes,
+                        _load(cutter), tuple(_load(p) for p in loose))
 
 
 def frame_axes(x_axis: Iterable[float], z_axis: Iterable[float]) -> tuple[Vec3, Vec3, Vec3]:

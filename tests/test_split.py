@@ -205,6 +205,21 @@ def check_build(result) -> None:
     while objects.MoveNext():
         names.append(objects.GetCurrentMeshObject().GetName())
     assert names == ["top", "bottom"]
+    check_pickle(s)
+
+
+def check_pickle(s: Splint) -> None:
+    """The whole Splint crosses a process boundary: parts, holders (their fitted parts failed in
+    build123d's own BinTools pickling on the wrist), placements and report."""
+    import pickle
+
+    back = pickle.loads(pickle.dumps(s))
+    assert [p.label for p in back.parts] == ["top", "bottom"] and back.report == s.report
+    for a, b in zip(back.parts, s.parts):
+        assert a.volume == pytest.approx(b.volume, rel=1e-9)
+    for a, b in zip(back.holders, s.holders):
+        assert a.part.volume == pytest.approx(b.part.volume, rel=1e-9) and a.hole_axes == b.hole_axes
+        assert tuple(a.location.position) == pytest.approx(tuple(b.location.position))
 
 
 @pytest.mark.slow
@@ -231,6 +246,10 @@ def test_curved_real_scans(cached_build, name):
     from conftest import SCANS
 
     check_build(built(cached_build, SCANS / name))
+
+
+def test_the_splint_survives_pickling(tube_splint):
+    check_pickle(tube_splint[2])
 
 
 def test_parts_survive_pickling(tube_splint):
