@@ -294,14 +294,11 @@ def place(holder: Holder, origin: Iterable[float], x_axis: Iterable[float], z_ax
         are all moved by the same rigid motion.
     """
     x, y, z = frame_axes(x_axis, z_axis)
-    o = _vec(origin)
-    loc = frame_location(o, x, z)
+    loc = frame_location(_vec(origin), x, z)
 
-    def point(p: Vec3) -> Vec3:
-        return tuple(o[i] + p[0] * x[i] + p[1] * y[i] + p[2] * z[i] for i in range(3))  # type: ignore[return-value]
-
-    def direction(d: Vec3) -> Vec3:
-        return tuple(d[0] * x[i] + d[1] * y[i] + d[2] * z[i] for i in range(3))  # type: ignore[return-value]
+    def axis(a: AxisT) -> AxisT:
+        moved = bd.Axis(*a).located(loc)
+        return tuple(moved.position), tuple(moved.direction)  # type: ignore[return-value]
 
     def move(p: bd.Part) -> bd.Part:
         moved = loc * p
@@ -312,7 +309,7 @@ def place(holder: Holder, origin: Iterable[float], x_axis: Iterable[float], z_ax
         template=holder,
         location=loc,
         part=move(holder.part),
-        hole_axes=tuple((point(a), direction(d)) for a, d in holder.hole_axes),
+        hole_axes=tuple(axis(a) for a in holder.hole_axes),
         cutter=None if holder.cutter is None else move(holder.cutter),
         loose_parts=tuple(move(p) for p in holder.loose_parts),
         frame=(x, y, z),

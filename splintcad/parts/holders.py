@@ -38,6 +38,7 @@ from ..brep.occ import compound, solids_of, subshapes
 from ..errors import StageError
 from ..lattice.lattice import Lattice
 from ..mesh.axis import LimbAxis
+from ..templates import frame_location
 from .skin import bar_samples
 
 
@@ -205,6 +206,24 @@ class Placement:
     def name(self) -> str:
         return f"holder_{'a' if self.side > 0 else 'b'}{self.index}"
 
+    @property
+    def location(self) -> Any:
+        """The holder's frame as a build123d ``Location`` (local -> world): what places its template."""
+        return frame_location(self.origin, self.x_axis, self.z_axis)
+
+    @property
+    def axes(self) -> np.ndarray:
+        """(3, 3): the local X, Y (= Z x X, the split normal up to sign) and Z axes in the world, as rows."""
+        return np.stack([self.x_axis, np.cross(self.z_axis, self.x_axis), self.z_axis])
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 3) in the holder's local frame, mm (vectorised)."""
+        return (np.asarray(points, float) - self.origin) @ self.axes.T
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        """Local points (..., 3) in the world, mm (vectorised)."""
+        return self.origin + np.asarray(local, float) @ self.axes
+
     def as_dict(self) -> dict:
         return {"name": self.name, "side": self.side, "index": self.index,
                 "origin_mm": np.round(self.origin, 4).tolist(),
@@ -308,9 +327,7 @@ def bars_under(placement: Placement, template: Any, nodes: np.ndarray, edges: np
     inside the template's footprint (local x, y extents) below its top: it is
     then inside the holder, whose conformal underside reaches down to the skin.
     """
-    y_axis = np.cross(placement.z_axis, placement.x_axis)
-    pts = bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples) - placement.origin
-    lx, ly, lz = pts @ placement.x_axis, pts @ y_axis, pts @ placement.z_axis
+    lx, ly, lz = np.moveaxis(placement.to_local(bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples)), -1, 0)
     (x0, x1), (y0, y1), (_z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
     inside = (lx > x0) & (lx < x1) & (ly > y0) & (ly < y1) & (lz < z1)
     return int(np.count_nonzero(inside.any(axis=1)))
@@ -324,12 +341,11 @@ def reaches_cutter(placement: Placement, template: Any, bars: Any, samples: int 
         return False
     bb = template.cutter.bounding_box()
     lo, hi = np.array(tuple(bb.min)), np.array(tuple(bb.max))
-    frame = np.stack([placement.x_axis, np.cross(placement.z_axis, placement.x_axis), placement.z_axis])
     nodes, edges = bars.nodes, bars.edges
-    pts = (bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples) - placement.origin) @ frame.T
+    pts = placement.to_local(bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples))
     r = np.asarray(bars.bar_radius, float)[:, None, None]
     bar_in = np.all((pts > lo - r) & (pts < hi + r), axis=2).any()
-    c = (nodes - placement.origin) @ frame.T
+    c = placement.to_local(nodes)
     rn = np.asarray(bars.node_radius, float)[:, None]
     node_in = np.all((c > lo - rn) & (c < hi + rn), axis=1).any()
     return bool(bar_in or node_in)
@@ -350,8 +366,7 @@ def underside_heights(placement: Placement, template: Any, skin: Any, clearance_
     ny = max(3, int(math.ceil((y1 - y0 + 2 * margin_mm) / grid_mm)) + 1)
     gx, gy = np.meshgrid(np.linspace(x0 - margin_mm, x1 + margin_mm, nx),
                          np.linspace(y0 - margin_mm, y1 + margin_mm, ny), indexing="ij")
-    y_axis = np.cross(placement.z_axis, placement.x_axis)
-    base = placement.origin + gx[..., None] * placement.x_axis + gy[..., None] * y_axis
+    base = placement.to_world(np.stack([gx, gy, np.zeros_like(gx)], axis=-1))
     z = np.full(gx.shape, float(template.z_extent_mm[0]))
     for _ in range(iterations):
         d, g = skin.query((base + z[..., None] * placement.z_axis).reshape(-1, 3))
@@ -520,10 +535,8 @@ def embedding(placement: Placement, template: Any, fit: dict, nodes: np.ndarray,
     (centreline + radius) above the underside, at centreline points inside the footprint less a bar
     radius and below the holder's top. Negative (or -inf) when no bar reaches it: the holder and the
     bars would not fuse into one solid."""
-    y_axis = np.cross(placement.z_axis, placement.x_axis)
     r = np.broadcast_to(np.asarray(bar_radius, float), (len(edges),))[:, None]
-    pts = bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples) - placement.origin
-    lx, ly, lz = pts @ placement.x_axis, pts @ y_axis, pts @ placement.z_axis
+    lx, ly, lz = np.moveaxis(placement.to_local(bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples)), -1, 0)
     (x0, x1), (y0, y1), (_z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
     inside = (lx > x0 + r) & (lx < x1 - r) & (ly > y0 + r) & (ly < y1 - r) & (lz < z1)
     if not inside.any():
@@ -594,10 +607,7 @@ def fitted_clearance(placement: Placement, template: Any, fit: dict, skin: Any,
     wz = zb[:, None] + levels[None, :] * np.maximum(z1 - zb, 0.0)[:, None]
     walls = np.concatenate([np.repeat(rim, len(levels), axis=0), wz.reshape(-1, 1)], axis=1)
     local = np.concatenate([under, walls])
-    y_axis = np.cross(placement.z_axis, placement.x_axis)
-    world = (placement.origin + local[:, :1] * placement.x_axis + local[:, 1:2] * y_axis
-             + local[:, 2:] * placement.z_axis)
-    return float(skin.distance(world).min())
+    return float(skin.distance(placement.to_world(local)).min())
 
 
 def part_skin_clearance(part: Any, skin: Any, tolerance_mm: float = 0.05) -> float:
