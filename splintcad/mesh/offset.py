@@ -1,42 +1,66 @@
 """Stage 2: offset the skin outward by the bar radius (+ clearance).
 
-Method: a distance-field offset. MeshLab's uniform resampling evaluates the
-distance to the skin on a voxel grid and extracts the iso-surface at the offset
-distance with marching cubes. Unlike moving vertices along normals, the
-iso-surface of a distance field cannot self-intersect, so concave places (the web
-between thumb and palm, skin folds) come out as a clean rounded fill.
-Marching cubes leaves vertices up to about an eighth of a cell off the exact
-distance and flat triangles between them (chordal error). Snapping each vertex
-onto the exact offset along its closest-point direction was tried and dropped:
-it folded MeshLab's sliver triangles into 80-90 self-intersections on the real
-wrist scan, where the raw iso-surface has none. The deviation is measured and
-reported instead; at the default 1 mm cell it is about 0.12 mm at vertices and
-0.35 mm at worst at triangle centroids on the wrist scan.
+Method: a distance-field offset. The unsigned distance to the skin is sampled
+on a voxel grid and the iso-surface at the offset distance is extracted with
+marching cubes (libigl). Unlike moving vertices along normals, the iso-surface
+of a distance field cannot self-intersect, so concave places (the web between
+thumb and palm, skin folds) come out as a clean rounded fill.
+
+Narrow band. Only grid points near the iso-surface need the exact distance
+(marching cubes interpolates along cell edges whose ends lie on both sides, and
+both ends of such an edge are within one cell of the iso-surface). So:
+
+1. the skin is sampled densely (every point of it within half a cell of a
+   sample) and each sample marks its nearest grid point; a Euclidean distance
+   transform of the marks (scipy) gives every grid point's distance to the
+   skin within ``tol`` = half a cell + half a cell diagonal;
+2. the points where that estimate is within one cell + ``tol`` of the offset get
+   the exact point-to-triangle distance (libigl's AABB tree); elsewhere the
+   estimate's side of the offset is already certain;
+3. the outside of the offset is the region connected to the grid's border: the
+   pockets deep inside a thick limb (where the unsigned distance exceeds the
+   offset again) are filled, so there is no inner sheet, and tiny islands of
+   the iso-level in the outside are dropped;
+4. marching cubes on the cells whose corners lie on both sides.
+
+Memory and time follow the number of grid cells: a scan whose bounding box
+would need more than ``MAX_FIELD_CELLS`` at ``cell_size_mm`` gets coarser cells
+(up to ``MAX_CELL_FRACTION`` of the offset); beyond that it is refused before
+any large allocation. Marching cubes leaves triangles between vertices on the
+exact offset (chordal error, about 0.1 mm at 1 mm cells); the deviation is
+measured and reported.
 
 Open scans. Most limb scans are open where the scanner stopped (the cuts).
-Each open rim is capped first by a fan of triangles to its centroid
-(:func:`splintcad.scan.fan_caps`; it needs no manifold rim), so the distance field has a closed surface to be outside of. The
-field is the unsigned distance to the capped skin; its iso-surface at the
-offset has an outer sheet (kept) and, where the limb is thicker than twice the
-offset, an inner one (dropped), so neither the cap's own quality nor a winding
-defect left in the scan can flip a sign. The part of the offset that wraps a
-cap is no skin: the trim keeps the splint region away from the rims
-(:func:`skin_rims`, :func:`splintcad.trim.check_rims`). Deviations are measured
-against the capped skin.
+Each open rim is closed first by a fan of triangles to its centroid
+(:func:`close_rims`), so the distance field has a closed surface to be outside
+of. The part of the
+offset that wraps a cap is no skin: the trim keeps the splint region away from
+the rims (:func:`skin_rims`, :func:`splintcad.mesh.trim.check_rims`).
+Deviations are measured against the capped skin.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import igl
 import numpy as np
 import pymeshlab
 import trimesh
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from ..errors import StageError
 from .scan import boundary_components, fan_caps
 
 MEASURE_SAMPLES = 20_000
+#: Grid points of the distance field at most (about 40 bytes each at the peak).
+MAX_FIELD_CELLS = 30_000_000
+#: Coarsest cell, as a fraction of the offset, before a scan is refused.
+MAX_CELL_FRACTION = 1.0
+# Marching-cubes corner order (libigl, as VTK): (x, y, z) offsets of a cell's 8 corners.
+_CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
 
 
 @dataclass(frozen=True)
@@ -53,6 +77,8 @@ class OffsetReport:
     self_intersecting_faces: int
     open_rims: int = 0  # rims of the skin capped before the distance field
     cap_faces: int = 0  # triangles of those caps
+    field_cells: int = 0  # grid points of the distance field
+    exact_points: int = 0  # of those, given the exact distance (the narrow band)
 
     def as_dict(self) -> dict:
         return self.__dict__.copy()
@@ -69,6 +95,147 @@ def skin_rims(skin: trimesh.Trimesh) -> tuple[np.ndarray, ...]:
     return tuple(rims)
 
 
+def close_rims(skin: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int, int]:
+    """``skin`` with every open rim closed by a fan of triangles to the rim's centroid:
+    (closed mesh, rims, cap triangles).
+
+    A fan needs no manifold rim and seals what a hole filler would leave open:
+    the field needs a surface to be outside of, not a manifold. A hollow cast
+    (inner and outer wall, open at a ring-shaped cut) is sealed across the
+    whole ring, so the offset wraps only its outside; MeshLab's hole filling
+    would fill the ring alone and leave the cavity to be offset too.
+    """
+    boundary, comp = boundary_components(skin)
+    if len(boundary) == 0:
+        return skin, 0, 0
+    closed, added = fan_caps(skin)
+    return closed, int(comp.max()) + 1, added
+
+
+def field_cell_size(bounds: np.ndarray, offset_mm: float, cell_size_mm: float) -> tuple[float, int]:
+    """The distance field's cell (mm) and grid point count for a skin with ``bounds``.
+
+    ``cell_size_mm``, or the smallest coarser cell that keeps the grid within
+    ``MAX_FIELD_CELLS``. Raises :class:`StageError` when even a cell of
+    ``MAX_CELL_FRACTION`` x the offset would not.
+    """
+    extent = np.ptp(np.asarray(bounds, float), axis=0)
+
+    def points(cell: float) -> int:
+        return int(np.prod(np.ceil((extent + 2 * (offset_mm + 3 * cell)) / cell) + 1))
+
+    cell = float(cell_size_mm)
+    while points(cell) > MAX_FIELD_CELLS:
+        cell *= 1.05
+        if cell > MAX_CELL_FRACTION * offset_mm:
+            raise StageError(
+                f"the scan's bounding box is {' x '.join(f'{e:.0f}' for e in extent)} mm: its offset would need "
+                f"{points(cell_size_mm) / 1e6:.0f} million distance-field cells at {cell_size_mm:g} mm (at most "
+                f"{MAX_FIELD_CELLS / 1e6:.0f} million): crop the scan to the limb segment the splint covers, "
+                f"check its units (--units/--scale), or give a larger bar_radius_mm/clearance_mm")
+    return cell, points(cell)
+
+
+def _skin_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
+    """Points on the triangles, every point of the surface within ``spacing`` of one.
+
+    Each triangle is cut into k x k similar ones (k = longest edge / spacing) and
+    their corners taken, grouped by k so that the work is vectorised.
+    """
+    tri = vertices[faces]
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    k_of = np.maximum(1, np.ceil(longest / spacing).astype(np.int64))
+    out = [vertices]
+    for k in np.unique(k_of[k_of > 1]):
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        inner = (i + j <= k) & ~((i + j == 0) | (i == k) | (j == k))  # triangle corners are vertices
+        a, b = i[inner] / k, j[inner] / k
+        w = np.column_stack([1 - a - b, a, b])
+        out.append(np.einsum("mk,tkd->tmd", w, tri[k_of == k]).reshape(-1, 3))
+    return np.vstack(out)
+
+
+def _border_connected(mask: np.ndarray) -> np.ndarray:
+    """The part of ``mask`` 6-connected to the grid's border."""
+    labels, _ = ndimage.label(mask)
+    border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
+                                       labels[:, :, [0, -1]].ravel()]))
+    return np.isin(labels, border[border > 0])
+
+
+def _largest(mask: np.ndarray) -> np.ndarray:
+    """The largest 6-connected part of ``mask``."""
+    labels, n = ndimage.label(mask)
+    if n <= 1:
+        return mask
+    return labels == 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+
+
+def offset_field(vertices: np.ndarray, faces: np.ndarray, offset_mm: float,
+                 cell: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Marching-cubes mesh (vertices, faces) of the outer offset, and the exact-distance point count."""
+    vertices = np.asarray(vertices, float)
+    faces = np.asarray(faces, np.int64)
+    lo = vertices.min(axis=0) - (offset_mm + 3 * cell)
+    shape = tuple(int(n) for n in np.ceil((np.ptp(vertices, axis=0) + 2 * (offset_mm + 3 * cell)) / cell) + 1)
+    samples = _skin_samples(vertices, faces, cell / 2)
+    ijk = np.clip(np.rint((samples - lo) / cell).astype(np.int64), 0, np.array(shape) - 1)
+    unmarked = np.ones(shape, bool)
+    unmarked[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = False
+    field = ndimage.distance_transform_edt(unmarked, sampling=cell)
+    # Outside the skin: the unmarked points connected to the border.
+    outside = _border_connected(unmarked)
+    del unmarked, samples, ijk
+    tol = cell / 2 + cell * np.sqrt(3) / 2
+    band = np.flatnonzero(outside.reshape(-1) & (np.abs(field.reshape(-1) - offset_mm) <= cell + tol))
+    points = lo + cell * np.column_stack(np.unravel_index(band, shape))
+    sq, _, _ = igl.point_mesh_squared_distance(points, vertices, faces)
+    flat = field.reshape(-1)
+    flat[band] = np.sqrt(sq)
+    # Inside the skin is solid (no inner sheet); islands of the iso-level outside are dropped.
+    field[~outside] = offset_mm - cell
+    solid = _largest(field <= offset_mm)
+    field[~solid & (field <= offset_mm)] = offset_mm + cell
+    # Cells with corners on both sides of the offset, in libigl's corner order.
+    side = solid
+    n = tuple(s - 1 for s in shape)
+    any_in = np.zeros(n, bool)
+    all_in = np.ones(n, bool)
+    for dx, dy, dz in _CORNERS:
+        view = side[dx:dx + n[0], dy:dy + n[1], dz:dz + n[2]]
+        any_in |= view
+        all_in &= view
+    cells = np.column_stack(np.nonzero(any_in & ~all_in))
+    corners = cells[:, None, :] + _CORNERS[None]
+    flat_corner = np.ravel_multi_index(tuple(corners.reshape(-1, 3).T), shape)
+    used, inverse = np.unique(flat_corner, return_inverse=True)
+    grid_points = lo + cell * np.column_stack(np.unravel_index(used, shape))
+    mv, mf, _ = igl.marching_cubes(np.ascontiguousarray(flat[used]), grid_points,
+                                   inverse.reshape(-1, 8).astype(np.int64), offset_mm)
+    return mv, mf, len(band)
+
+
+def _outer_piece(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The piece (by shared vertices) with the largest bounding box, and the number of pieces."""
+    n = len(vertices)
+    rows = faces[:, [0, 1, 2]].ravel()
+    cols = faces[:, [1, 2, 0]].ravel()
+    count, label = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)),
+                                        directed=False)
+    if count <= 1:
+        return vertices, faces, count
+    lo = np.full((count, 3), np.inf)
+    hi = np.full((count, 3), -np.inf)
+    np.minimum.at(lo, label, vertices)
+    np.maximum.at(hi, label, vertices)
+    keep = int(np.argmax(np.prod(np.nan_to_num(hi - lo, neginf=0.0), axis=1)))
+    kept_faces = faces[label[faces[:, 0]] == keep]
+    used = np.flatnonzero(label == keep)
+    remap = np.full(n, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return vertices[used], remap[kept_faces], count
+
+
 def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
                    cell_size_mm: float = 1.0) -> tuple[trimesh.Trimesh, OffsetReport]:
     """The closed surface at distance ``offset_mm`` outside ``skin``.
@@ -77,33 +244,31 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
         skin: outward-wound skin mesh in mm, closed or open at rims (capped first).
         offset_mm: distance from the skin, mm (bar radius + clearance).
         cell_size_mm: voxel size of the distance field; smaller is closer to the
-            exact offset and slower (1 mm: about 0.15 mm chordal error on a wrist).
+            exact offset and slower (coarsened for very large scans, see the module).
+
+    Raises:
+        StageError: when the scan is too large for the distance field, or the
+            iso-surface is not closed.
     """
     if offset_mm <= 0:
         raise ValueError(f"offset_mm must be > 0, got {offset_mm}")
-    closed, cap_faces = fan_caps(skin)
-    rims = len(skin_rims(skin)) if cap_faces else 0
+    closed, rims, cap_faces = close_rims(skin)
+    cell, cells = field_cell_size(closed.bounds, offset_mm, cell_size_mm)
+    mv, mf, exact = offset_field(closed.vertices, closed.faces, offset_mm, cell)
+    mv, mf, pieces = _outer_piece(mv, mf)
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(closed.vertices, float), np.asarray(closed.faces, np.int32)))
-    ms.generate_resampled_uniform_mesh(cellsize=pymeshlab.PureValue(cell_size_mm),
-                                       offset=pymeshlab.PureValue(offset_mm),
-                                       mergeclosevert=False, discretize=False,
-                                       multisample=False, absdist=True)
-    _unfold(ms)
+    ms.add_mesh(pymeshlab.Mesh(mv, mf.astype(np.int32)))
+    crossing = _unfold(ms)
     out = ms.current_mesh()
-    mesh = trimesh.Trimesh(out.vertex_matrix(), out.face_matrix(), process=True)
-    # The outer sheet encloses every other piece (the inner sheet, and the tiny
-    # sliver islands marching cubes leaves where the field grazes the iso-level).
-    pieces = mesh.split(only_watertight=False)
-    if len(pieces) > 1:
-        mesh = pieces[int(np.argmax([np.prod(np.ptp(p.vertices, axis=0)) for p in pieces]))]
+    mesh = trimesh.Trimesh(out.vertex_matrix(), out.face_matrix(), process=False)
+    if not mesh.is_watertight:
+        raise StageError(f"offset surface is not closed ({pieces} pieces, {rims} open rims capped): "
+                         f"the scan may have defects its repair did not mend; please report it with the scan")
     if mesh.volume < 0:
         mesh.invert()
-    report = measure_offset(closed, mesh, offset_mm, cell_size_mm, _self_intersections(mesh))
-    report = OffsetReport(**{**report.as_dict(), "open_rims": rims, "cap_faces": cap_faces})
-    if not mesh.is_watertight:
-        raise StageError(f"offset surface is not closed ({len(pieces)} pieces, "
-                         f"{rims} open rims capped); the scan may have holes MeshLab cannot fill")
+    report = measure_offset(closed, mesh, offset_mm, cell, crossing)
+    report = OffsetReport(**{**report.as_dict(), "open_rims": rims, "cap_faces": cap_faces,
+                             "field_cells": cells, "exact_points": exact})
     return mesh, report
 
 
@@ -112,7 +277,7 @@ def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: floa
     """Deviation of ``mesh`` from the exact offset of ``skin``, at vertices and centroids.
 
     Measured on at most ``MEASURE_SAMPLES`` vertices and as many centroids, drawn
-    with a fixed seed (exact closest-point queries cost about 0.1 ms each).
+    with a fixed seed (exact point-to-triangle distances, libigl).
     """
     rng = np.random.default_rng(0)
 
@@ -121,8 +286,9 @@ def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: floa
             return points
         return points[np.sort(rng.choice(len(points), MEASURE_SAMPLES, replace=False))]
 
-    _, dv, _ = trimesh.proximity.closest_point(skin, sample(mesh.vertices))
-    _, df, _ = trimesh.proximity.closest_point(skin, sample(mesh.triangles_center))
+    v, f = np.asarray(skin.vertices, float), np.asarray(skin.faces, np.int64)
+    dv = np.sqrt(igl.point_mesh_squared_distance(sample(np.asarray(mesh.vertices, float)), v, f)[0])
+    df = np.sqrt(igl.point_mesh_squared_distance(sample(np.asarray(mesh.triangles_center, float)), v, f)[0])
     return OffsetReport(offset_mm=offset_mm, cell_size_mm=cell_size_mm, vertices=len(mesh.vertices),
                         faces=len(mesh.faces), vertex_deviation_max_mm=float(np.abs(dv - offset_mm).max()),
                         face_deviation_max_mm=float(np.abs(df - offset_mm).max()),
@@ -130,18 +296,20 @@ def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: floa
                         self_intersecting_faces=self_intersecting)
 
 
-def _unfold(ms: pymeshlab.MeshSet, rounds: int = 3) -> None:
+def _unfold(ms: pymeshlab.MeshSet, rounds: int = 3) -> int:
     """Smooth away marching-cubes folds: a few pairs of cell-sized triangles
-    folded onto each other where the iso-surface grazes a voxel (8 faces on the
-    real wrist scan). Two Laplacian steps on the folded faces and their
-    neighbours untangle them and move nothing else."""
-    for _ in range(rounds):
+    folded onto each other where the iso-surface grazes a voxel. Two Laplacian
+    steps on the folded faces and their neighbours untangle them and move
+    nothing else. Returns the number of self-intersecting faces left."""
+    for k in range(rounds + 1):
         ms.compute_selection_by_self_intersections_per_face()
-        if ms.current_mesh().selected_face_number() == 0:
+        crossing = int(ms.current_mesh().selected_face_number())
+        if crossing == 0 or k == rounds:
             break
         ms.apply_selection_dilatation()
         ms.apply_coord_laplacian_smoothing(stepsmoothnum=2, selected=True)
     ms.set_selection_none()
+    return crossing
 
 
 def _self_intersections(mesh: trimesh.Trimesh) -> int:

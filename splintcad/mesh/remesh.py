@@ -5,13 +5,18 @@ flip towards valence 6, tangential smoothing, reprojection onto the patch)
 gives near-equilateral triangles, but it never collapses a rim edge, and the
 plane cuts leave rims of 1 mm edges. So:
 
-1. quadric edge-collapse decimation, rims allowed to collapse, down to about the
-   face count of the target spacing (this also makes step 2 fast);
+1. decimation, rims allowed to collapse, down to about the face count of the
+   target spacing (this also makes step 2 fast): libigl's shortest-edge
+   collapse down to ``COARSE_FACTOR`` x that count (fast, keeps the patch
+   manifold), then MeshLab's quadric edge collapse the rest of the way. Done
+   once per call: the target corrections and retries below start from it;
 2. isotropic remeshing at the target length;
-3. merge vertices closer than ``RIM_MERGE_FRACTION`` of the target: after step 2
-   only rim edges are that short (interior ones are >= 4/5 of the target);
+3. collapse rim edges shorter than ``RIM_MERGE_FRACTION`` of the target (after
+   step 2 only rim edges are that short: interior ones are >= 4/5 of it) along
+   the rim, each run of short edges to its mean; merging all vertices that close
+   would also fuse two rims that pass near each other (non-manifold);
 4. isotropic remeshing again, to even out the triangles next to the merged rim;
-5. every node moved to its closest point on the patch itself.
+5. every node moved to its closest point on the patch itself (libigl's AABB tree).
 
 ``targetlen`` is not the mean edge length MeshLab produces, so the target is
 corrected by the measured ratio (at most ``TARGET_CORRECTIONS`` times) until
@@ -28,9 +33,13 @@ an error, naming what the user can change.
 
 from __future__ import annotations
 
+import igl
 import numpy as np
 import pymeshlab
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from ..errors import StageError
 from ..lattice.lattice import Lattice, Surface
@@ -39,6 +48,7 @@ REMESH_ITERATIONS = 8
 TARGET_CORRECTIONS = 3
 RIM_MERGE_FRACTION = 0.6
 RETRY_FACTORS = (1.03, 0.97, 1.06, 0.94)
+COARSE_FACTOR = 8
 
 
 def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
@@ -46,15 +56,18 @@ def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
     """A lattice on ``patch`` with mean edge length close to ``spacing_mm``.
 
     The patch itself becomes the lattice's ``surface`` (what later stages keep
-    the nodes on). Deterministic: MeshLab's remesher uses no randomness.
+    the nodes on). Deterministic: neither decimation nor MeshLab's remesher uses
+    randomness.
     """
+    pv, pf = np.asarray(patch.vertices, float), np.asarray(patch.faces, np.int64)
+    coarse = _coarse(pv, pf, float(patch.area), spacing_mm)
     target = spacing_mm
     for _ in range(TARGET_CORRECTIONS + 1):
-        vertices, faces, target = _isotropic_mended(patch, target, iterations, spacing_mm)
+        vertices, faces, target = _isotropic_mended(coarse, patch, target, iterations, spacing_mm)
         # MeshLab reprojects onto its decimated working copy; put the nodes back
         # on the patch itself (moves of up to ~2 mm, mean ~0.2 mm).
-        vertices, _, _ = trimesh.proximity.closest_point(patch, vertices)
-        lattice = Lattice(vertices, faces, bar_radius_mm, Surface(np.asarray(patch.vertices), np.asarray(patch.faces)))
+        vertices = igl.point_mesh_squared_distance(np.asarray(vertices, float), pv, pf)[2]
+        lattice = Lattice(vertices, faces, bar_radius_mm, Surface(pv, pf))
         ratio = spacing_mm / lattice.edge_lengths.mean()
         if abs(ratio - 1) < 0.02:
             break
@@ -62,25 +75,62 @@ def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
     return lattice
 
 
-def _isotropic(patch: trimesh.Trimesh, target_mm: float, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+def _coarse(vertices: np.ndarray, faces: np.ndarray, area: float, spacing_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The patch decimated to about the face count of equilateral triangles of side ``spacing_mm``."""
+    count = max(int(area / (np.sqrt(3) / 4 * spacing_mm**2)), 8)
+    if len(faces) > COARSE_FACTOR * count:
+        try:
+            v, f, _, _ = igl.decimate(np.asfortranarray(vertices), np.asfortranarray(faces, np.int32),
+                                      COARSE_FACTOR * count)
+            vertices, faces = np.asarray(v, float), np.asarray(f, np.int64)
+        except (ValueError, RuntimeError):
+            pass  # libigl wants a manifold patch; MeshLab decimates the rest
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(patch.vertices, float), np.asarray(patch.faces, np.int32)))
-    equilateral_area = np.sqrt(3) / 4 * target_mm**2
+    ms.add_mesh(pymeshlab.Mesh(vertices, np.asarray(faces, np.int32)))
     ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=max(int(patch.area / equilateral_area), 8), preserveboundary=False,
-        preservenormal=True, preservetopology=True, optimalplacement=False, planarquadric=True,
-        qualitythr=0.5)
+        targetfacenum=count, preserveboundary=False, preservenormal=True, preservetopology=True,
+        optimalplacement=False, planarquadric=True, qualitythr=0.5)
+    out = ms.current_mesh()
+    return out.vertex_matrix(), out.face_matrix()
+
+
+def _isotropic(coarse: tuple[np.ndarray, np.ndarray], patch: trimesh.Trimesh, target_mm: float,
+               iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(coarse[0], coarse[1]))
     remesh_args = dict(
         iterations=iterations, adaptive=False, targetlen=pymeshlab.PureValue(target_mm),
         featuredeg=180.0,  # a skin patch has no creases to keep: the rims are its only features
         checksurfdist=False, splitflag=True, collapseflag=True, swapflag=True, smoothflag=True,
         reprojectflag=True)
     ms.meshing_isotropic_explicit_remeshing(**remesh_args)
-    ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(RIM_MERGE_FRACTION * target_mm))
-    ms.meshing_remove_null_faces()
-    ms.meshing_remove_unreferenced_vertices()
+    out = ms.current_mesh()
+    vertices, faces = _collapse_short_rim_edges(out.vertex_matrix(), out.face_matrix(),
+                                                RIM_MERGE_FRACTION * target_mm)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertices, faces.astype(np.int32)))
     ms.meshing_isotropic_explicit_remeshing(**remesh_args)
     return _mend(ms, patch)
+
+
+def _collapse_short_rim_edges(vertices: np.ndarray, faces: np.ndarray,
+                              threshold_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rim edges shorter than ``threshold_mm`` collapsed: each run of them to its mean point."""
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    rim = unique[counts == 1]
+    short = rim[np.linalg.norm(vertices[rim[:, 1]] - vertices[rim[:, 0]], axis=1) < threshold_mm]
+    if len(short) == 0:
+        return vertices, faces
+    n = len(vertices)
+    graph = coo_matrix((np.ones(len(short)), (short[:, 0], short[:, 1])), shape=(n, n))
+    count, label = connected_components(graph, directed=False)
+    merged = np.stack([np.bincount(label, vertices[:, c], count) for c in range(3)], axis=1)
+    merged /= np.bincount(label, minlength=count)[:, None]
+    faces = label[faces]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
+    used, inverse = np.unique(faces, return_inverse=True)
+    return merged[used], inverse.reshape(-1, 3)
 
 
 def _problem(vertices: np.ndarray, faces: np.ndarray) -> str:
@@ -112,8 +162,6 @@ def _mend(ms: pymeshlab.MeshSet, patch: trimesh.Trimesh) -> tuple[np.ndarray, np
         out = ms.current_mesh()
         vertices, faces = out.vertex_matrix(), out.face_matrix()
         # Re-orienting may have turned the whole lattice over: wind it like the patch.
-        from scipy.spatial import cKDTree
-
         normals = trimesh.Trimesh(vertices, faces, process=False).face_normals
         _, nearest = cKDTree(patch.triangles_center).query(vertices[faces].mean(axis=1))
         if np.einsum("ij,ij->", normals, patch.face_normals[nearest]) < 0:
@@ -123,12 +171,12 @@ def _mend(ms: pymeshlab.MeshSet, patch: trimesh.Trimesh) -> tuple[np.ndarray, np
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
 
 
-def _isotropic_mended(patch: trimesh.Trimesh, target_mm: float, iterations: int,
-                      spacing_mm: float) -> tuple[np.ndarray, np.ndarray, float]:
+def _isotropic_mended(coarse: tuple[np.ndarray, np.ndarray], patch: trimesh.Trimesh, target_mm: float,
+                      iterations: int, spacing_mm: float) -> tuple[np.ndarray, np.ndarray, float]:
     """``_isotropic`` at ``target_mm``, retried at nearby targets until the lattice is sound."""
     problem = ""
     for factor in (1.0, *RETRY_FACTORS):
-        vertices, faces = _isotropic(patch, target_mm * factor, iterations)
+        vertices, faces = _isotropic(coarse, patch, target_mm * factor, iterations)
         problem = _problem(vertices, faces)
         if not problem:
             return vertices, faces, target_mm * factor

@@ -3,8 +3,9 @@
 Real scans come with every defect a triangle soup can have. In this order:
 
 1. MeshLab's cleaning filters: duplicate vertices merged, duplicate and
-   zero-area faces removed, non-manifold edges split apart (removing faces
-   where splitting does not mend them), non-manifold vertices split. Each filter's
+   zero-area faces removed, non-manifold edges split apart
+   (:func:`split_non_manifold_edges`; faces removed where splitting does not
+   mend them), non-manifold vertices split. Each filter's
    effect is counted (:class:`ScanRepair`).
 2. The connected pieces are measured by shape: extents along their principal
    axes (length >= width >= thickness). A body segment is elongated (length >=
@@ -201,6 +202,22 @@ def _trimesh(ms: pymeshlab.MeshSet) -> trimesh.Trimesh:
     return trimesh.Trimesh(out.vertex_matrix(), out.face_matrix(), process=False)
 
 
+def split_non_manifold_edges(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``mesh`` cut apart along its non-manifold edges (edges of three or more faces).
+
+    The pieces connected through edges of exactly two faces (trimesh's face
+    adjacency) get their own copies of the vertices they share with other
+    pieces, so a flap, disc or shell meeting the limb at an edge or a vertex
+    becomes a separate piece with all its faces (MeshLab's "Split Vertices"
+    does the same, but grows the vertex count without bound on scans with
+    thousands of such edges: 19 k -> 22 M vertices on a foot scan).
+    """
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    corners = np.column_stack([np.repeat(labels, 3), np.asarray(mesh.faces).ravel()])
+    unique, inverse = np.unique(corners, axis=0, return_inverse=True)
+    return trimesh.Trimesh(np.asarray(mesh.vertices)[unique[:, 1]], inverse.reshape(-1, 3), process=False)
+
+
 def clean(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict]:
     """MeshLab's cleaning filters, in order, each counted; the result is 2-manifold."""
     ms = _meshset(mesh)
@@ -221,19 +238,30 @@ def clean(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict]:
     done["removed_degenerate_faces"] = f0 - counts()[1]
     ms.meshing_remove_unreferenced_vertices()
     # Split first: it separates flaps, discs and loose shells meeting the limb at
-    # an edge and keeps their faces; edges it leaves non-manifold lose faces.
+    # an edge and keeps their faces; edges it leaves non-manifold (three faces of
+    # one piece) lose faces.
     done["non_manifold_edges"] = int(ms.get_topological_measures()["non_two_manifold_edges"])
     if done["non_manifold_edges"]:
-        ms.meshing_repair_non_manifold_edges(method="Split Vertices")
+        ms = _meshset(split_non_manifold_edges(_trimesh(ms)))
     f0 = counts()[1]
     ms.meshing_repair_non_manifold_edges(method="Remove Faces")
     done["non_manifold_edge_faces_removed"] = f0 - counts()[1]
     ms.meshing_remove_unreferenced_vertices()
-    v0 = counts()[0]
-    ms.meshing_repair_non_manifold_vertices()
-    done["non_manifold_vertices_split"] = counts()[0] - v0
-    ms.meshing_remove_unreferenced_vertices()
+    done["non_manifold_vertices_split"] = _split_non_manifold_vertices(ms)
     return _trimesh(ms), done
+
+
+def _split_non_manifold_vertices(ms: pymeshlab.MeshSet, rounds: int = 12) -> int:
+    """MeshLab's non-manifold vertex split, repeated until none is left (one pass
+    mends only some where fans of one piece meet: 141 -> 51 -> 32 ... on a foot
+    scan); returns the vertices added."""
+    v0 = ms.current_mesh().vertex_number()
+    for _ in range(rounds):
+        if ms.get_topological_measures()["non_two_manifold_vertices"] == 0:
+            break
+        ms.meshing_repair_non_manifold_vertices()
+    ms.meshing_remove_unreferenced_vertices()
+    return ms.current_mesh().vertex_number() - v0
 
 
 def _pieces(mesh: trimesh.Trimesh) -> tuple[list[trimesh.Trimesh], int]:
@@ -313,6 +341,10 @@ def _orient_and_fill(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict]:
             ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
             ms.meshing_close_holes(maxholesize=len(boundary) + 1, selected=True,
                                    newfaceselected=False, selfintersection=False)
+            # Filling next to a pinched vertex can leave a non-manifold edge or vertex.
+            if ms.get_topological_measures()["non_two_manifold_edges"]:
+                ms.meshing_repair_non_manifold_edges(method="Remove Faces")
+            _split_non_manifold_vertices(ms)
             candidate = _trimesh(ms)
             filled = len(perimeters) - len(_boundary_loops(candidate))
             out = candidate
