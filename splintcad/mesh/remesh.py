@@ -12,9 +12,9 @@ plane cuts leave rims of 1 mm edges. So:
    once per call: the target corrections and retries below start from it;
 2. isotropic remeshing at the target length;
 3. collapse rim edges shorter than ``RIM_MERGE_FRACTION`` of the target (after
-   step 2 only rim edges are that short: interior ones are >= 4/5 of it) along
-   the rim, each run of short edges to its mean; merging all vertices that close
-   would also fuse two rims that pass near each other (non-manifold);
+   step 2 only rim edges are that short: interior ones are >= 4/5 of it) to
+   their midpoints, along the rim; merging all vertices that close would also
+   fuse two rims that pass near each other (non-manifold);
 4. isotropic remeshing again, to even out the triangles next to the merged rim;
 5. every node moved to its closest point on the patch itself (libigl's AABB tree).
 
@@ -37,8 +37,6 @@ import igl
 import numpy as np
 import pymeshlab
 import trimesh
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import StageError
@@ -113,24 +111,45 @@ def _isotropic(coarse: tuple[np.ndarray, np.ndarray], patch: trimesh.Trimesh, ta
     return _mend(ms, patch)
 
 
-def _collapse_short_rim_edges(vertices: np.ndarray, faces: np.ndarray,
-                              threshold_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Rim edges shorter than ``threshold_mm`` collapsed: each run of them to its mean point."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
-    rim = unique[counts == 1]
-    short = rim[np.linalg.norm(vertices[rim[:, 1]] - vertices[rim[:, 0]], axis=1) < threshold_mm]
-    if len(short) == 0:
-        return vertices, faces
-    n = len(vertices)
-    graph = coo_matrix((np.ones(len(short)), (short[:, 0], short[:, 1])), shape=(n, n))
-    count, label = connected_components(graph, directed=False)
-    merged = np.stack([np.bincount(label, vertices[:, c], count) for c in range(3)], axis=1)
-    merged /= np.bincount(label, minlength=count)[:, None]
-    faces = label[faces]
-    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
+def _collapse_short_rim_edges(vertices: np.ndarray, faces: np.ndarray, threshold_mm: float,
+                              passes: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Rim edges shorter than ``threshold_mm`` collapsed to their midpoints.
+
+    Each pass collapses the short rim edges that are the shortest short rim edge
+    at both their ends (a matching: no two share a vertex), so a run of short
+    edges shortens edge by edge instead of shrinking to one point.
+    """
+    vertices = np.asarray(vertices, float)
+    faces = np.asarray(faces, np.int64)
+    for _ in range(passes):
+        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        unique, counts = np.unique(edges, axis=0, return_counts=True)
+        rim = unique[counts == 1]
+        length = np.linalg.norm(vertices[rim[:, 1]] - vertices[rim[:, 0]], axis=1)
+        rim, length = rim[length < threshold_mm], length[length < threshold_mm]
+        if len(rim) == 0:
+            break
+        shortest = np.full(len(vertices), np.inf)
+        np.minimum.at(shortest, rim[:, 0], length)
+        np.minimum.at(shortest, rim[:, 1], length)
+        pick = rim[(length == shortest[rim[:, 0]]) & (length == shortest[rim[:, 1]])]
+        # Ties (two equal shortest edges at one vertex): one edge per vertex.
+        keep = np.ones(len(pick), bool)
+        for col in (0, 1):
+            _, idx = np.unique(pick[:, col], return_index=True)
+            mask = np.zeros(len(pick), bool)
+            mask[idx] = True
+            keep &= mask
+        pick = pick[keep]
+        pick = pick[~np.isin(pick[:, 0], pick[:, 1])]
+        target = np.arange(len(vertices))
+        target[pick[:, 1]] = pick[:, 0]
+        vertices = vertices.copy()
+        vertices[pick[:, 0]] = 0.5 * (vertices[pick[:, 0]] + vertices[pick[:, 1]])
+        faces = target[faces]
+        faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
     used, inverse = np.unique(faces, return_inverse=True)
-    return merged[used], inverse.reshape(-1, 3)
+    return vertices[used], inverse.reshape(-1, 3)
 
 
 def _problem(vertices: np.ndarray, faces: np.ndarray) -> str:

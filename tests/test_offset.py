@@ -1,0 +1,87 @@
+"""splintcad.mesh.offset on small synthetic skins: caps, pockets, the grid guard, the narrow band."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from splintcad.errors import StageError
+from splintcad.mesh import offset as off
+from splintcad.mesh.offset import close_rims, field_cell_size, offset_surface
+from splintcad.mesh.scan import boundary_components
+
+
+def _distance(skin: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    return trimesh.proximity.closest_point(skin, points)[1]
+
+
+def test_thick_solid_has_one_outer_sheet():
+    """A ball far thicker than twice the offset: no inner sheet (its pocket is filled)."""
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+    mesh, report = offset_surface(ball, 2.0)
+    assert mesh.is_watertight and len(mesh.split(only_watertight=False)) == 1
+    r = np.linalg.norm(mesh.vertices, axis=1)
+    assert np.abs(r - 32.0).max() < 0.2  # the icosphere's facets are up to ~0.1 mm inside the sphere
+    assert mesh.volume == pytest.approx(4 / 3 * np.pi * 32.0**3, rel=0.01)
+    assert report.open_rims == 0 and report.self_intersecting_faces == 0
+    # Exact distances only in a band around the iso-surface, not on the whole grid.
+    assert 0 < report.exact_points < 0.25 * report.field_cells
+
+
+def test_open_tube_is_capped_and_offset_outside_only():
+    """An open cylinder (two cut rims): the offset is one closed surface around the capped tube."""
+    tube = trimesh.creation.cylinder(radius=30.0, height=120.0, sections=64)
+    tube = trimesh.Trimesh(tube.vertices, tube.faces[np.abs(tube.face_normals[:, 2]) < 0.5]).subdivide_to_size(4.0)
+    closed, rims, added = close_rims(tube)
+    assert rims == 2 and added > 0 and closed.is_watertight
+    mesh, report = offset_surface(tube, 2.0)
+    assert mesh.is_watertight and len(mesh.split(only_watertight=False)) == 1
+    assert report.open_rims == 2 and report.cap_faces == added
+    side = np.abs(mesh.vertices[:, 2]) < 50  # away from the caps: 2 mm off the side wall
+    assert np.abs(np.linalg.norm(mesh.vertices[side, :2], axis=1) - 32.0).max() < 0.1
+    assert np.abs(mesh.vertices[:, 2]).max() == pytest.approx(62.0, abs=0.1)  # the caps, 2 mm out
+    assert report.face_deviation_max_mm < 0.5
+
+
+def test_rims_touching_at_a_vertex_are_closed():
+    """Two holes sharing a vertex (no simple loops, MeshLab's hole filling refuses it): fans close them."""
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=30.0)
+    v = int(np.argmax(ball.vertices[:, 2]))
+    ring = np.flatnonzero((ball.faces == v).any(axis=1))
+    # Two faces of the fan around v sharing no edge: two triangular holes meeting at v.
+    other = [f for f in ring[1:] if len(set(ball.faces[f]) & set(ball.faces[ring[0]])) == 1][0]
+    keep = np.ones(len(ball.faces), bool)
+    keep[[ring[0], other]] = False
+    holed = trimesh.Trimesh(ball.vertices, ball.faces[keep], process=False)
+    closed, rims, added = close_rims(holed)
+    assert rims == 1 and added == 6  # one fan, its apex edge to v in four triangles: closed, not manifold
+    assert len(boundary_components(closed)[0]) == 0
+    mesh, _ = offset_surface(holed, 2.0)
+    assert mesh.is_watertight
+    assert np.abs(_distance(closed, mesh.vertices[:: max(1, len(mesh.vertices) // 2000)]) - 2.0).max() < 0.2
+
+
+def test_a_grid_too_large_is_refused_before_building_it():
+    with pytest.raises(StageError, match=r"crop the scan.*--units/--scale"):
+        field_cell_size(np.array([[0, 0, 0], [5000.0, 3000.0, 3000.0]]), 2.0, 1.0)
+
+
+def test_a_large_scan_gets_coarser_cells(monkeypatch):
+    monkeypatch.setattr(off, "MAX_FIELD_CELLS", 1_000_000)
+    cell, cells = field_cell_size(np.array([[0, 0, 0], [200.0, 100.0, 100.0]]), 2.0, 1.0)
+    assert 1.0 < cell <= 2.0 and cells <= 1_000_000
+    assert field_cell_size(np.array([[0, 0, 0], [50.0, 40.0, 30.0]]), 2.0, 1.0) == (1.0, 61 * 51 * 41)
+
+
+def test_offset_is_deterministic_and_moves_with_the_skin():
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=25.0)
+    a, _ = offset_surface(ball, 2.0)
+    b, _ = offset_surface(ball, 2.0)
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    moved = ball.copy()
+    moved.apply_translation([123.25, -40.5, 7.0])
+    c, _ = offset_surface(moved, 2.0)
+    np.testing.assert_array_equal(a.faces, c.faces)
+    np.testing.assert_allclose(c.vertices - [123.25, -40.5, 7.0], a.vertices, atol=1e-9)
