@@ -20,10 +20,20 @@ profile of the main branch:
 - ``palmar_crease`` (distal palmar crease): over the MCP joints on the palmar
   side; the palmar side is the one the thumb rests on.
 - ``wrist``: the distal edge of the narrowest stretch proximal of the hand.
-- ``elbow``, ``ankle``, ``joint``: where the centre line of the sections bends
-  by more than ``JOINT_BEND_DEG`` between two straight stretches: an elbow on
-  an arm with a hand, an ankle on a foot (digits without a thumb, the leg
-  rising from it) with its ``heel``, else an unnamed ``joint`` (elbow or knee).
+- ``elbow``, ``joint``: where the centre line of the sections bends by more
+  than ``JOINT_BEND_DEG`` between two straight stretches: an elbow on an arm
+  with a hand, else an unnamed ``joint`` (elbow or knee).
+- A leg on a foot: either side of a bend, the skin's own tube axis (the
+  direction its normals are most nearly perpendicular to). Where a round leg
+  meets, at ``FOOT_MIN_ANGLE_DEG`` or more, a flat foot (its dominant normal,
+  sole and instep, along the leg; ``FOOT_MIN_LENGTH_MM`` across it), the
+  leg's axis replaces the principal one (which runs along the foot or across
+  the ankle) and, along it from the sole: ``ankle`` (malleoli level: where the
+  leg's section, walking down from its narrowest, flares into heel and
+  instep), ``heel`` (its back), ``toe_tip`` and ``knee`` (where the leg's
+  centre line breaks into two straight lines, ``KNEE_MIN_MM`` or more above
+  the ankle). Without such a leg, toes seen at the distal end still name the
+  bend an ``ankle``, with a low confidence.
 
 Every landmark carries a position (mm, scan frame), its axial position ``t_mm``
 from the distal end, a direction where one applies, a confidence in [0, 1]
@@ -41,7 +51,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .axis import LimbAxis, plane_to_world, section_loops
+from .axis import LimbAxis, profile
+from .axis import sections as axis_sections
 
 SECTION_STEP_MM = 2.0
 MIN_LOOP_MM = 12.0  # section curves shorter than this are noise or a grazed tip
@@ -56,6 +67,19 @@ HAND_SEARCH_MM = 130.0  # the wrist lies within this of the hand's widest sectio
 JOINT_BEND_DEG = 20.0  # a bend of the centre line above this is a joint (elbow, knee, ankle)
 JOINT_WINDOW_MM = 40.0  # centre-line directions are fitted over this length either side
 JOINT_STRAIGHT_MM = 4.0  # ...where the centre line is this straight (RMS) on both sides
+FOOT_MIN_ANGLE_DEG = 40.0  # at an ankle the leg's and the foot's own axes differ by this or more (about 90)
+FOOT_MIN_LENGTH_MM = 150.0  # a foot runs at least this far across the leg (heel to toes; adults 220-290)
+FOOT_MAX_HEIGHT_MM = 150.0  # ...and rises at most this from the sole to the bend (the ankle, about 70-110)
+FOOT_MIN_ALIGN = 0.6  # the foot's dominant skin normal (sole, instep) lies within 53 degrees of the leg
+SIDE_MIN_AREA = 0.08  # each side of a bend holds at least this share of the skin (else it is an end cap)
+LEG_WINDOW_MM = 150.0  # the leg's own axis is fitted to its skin within this of the bend
+TUBE_NORMAL_COS = 0.5  # skin whose normal is within 60 degrees of a tube's axis is no wall of it (caps, heel)
+ANKLE_FLARE = 1.3  # below the malleoli the leg's section grows past this x its narrowest (heel and instep)
+ANKLE_SEARCH_MM = (40.0, 220.0)  # the narrowest leg section lies this far above the sole
+KNEE_MIN_MM = 200.0  # a knee lies at least this far above the ankle (tibia 350-450 mm)
+KNEE_MIN_DEG = 12.0  # ...where the shank's and the thigh's centre lines meet at this or more
+KNEE_MIN_STRETCH_MM = 60.0  # each line fitted over at least this much of the leg
+KNEE_END_MM = 40.0  # ...short of the scan's proximal end by this (a cut or cap bends the centre line)
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,7 +94,7 @@ class Landmark:
     direction: np.ndarray | None = None
 
     def as_dict(self) -> dict:
-        d = {"position": np.round(self.position, 3).tolist(), "t_mm": round(float(self.t_mm), 2),
+        d = {"position": np.round(self.position, 3).tolist(), "t_mm": round(float(self.t_mm), 2) + 0.0,
              "confidence": round(float(self.confidence), 2), "method": self.method}
         if self.direction is not None:
             d["direction"] = np.round(self.direction, 4).tolist()
@@ -99,6 +123,9 @@ class Landmarks:
     knuckle_direction: np.ndarray | None = None  # unit, across the hand, perpendicular to the axis' t
     palmar: np.ndarray | None = None  # unit, out of the palm
     notes: tuple[str, ...] = field(default=())
+    # The leg's own axis when the scan is a leg on a foot (its principal axis runs along the foot or
+    # across the ankle): ``t_mm`` are measured along it and the splint is cut square to it.
+    axis: LimbAxis | None = None
 
     @property
     def hand(self) -> bool:
@@ -117,12 +144,14 @@ class Landmarks:
             d["thumb_radius_mm"] = round(self.thumb.radius_mm, 2)
         if self.palmar is not None:
             d["palmar"] = np.round(self.palmar, 4).tolist()
+        if self.axis is not None:
+            d["leg_axis"] = self.axis.as_dict()
         return d
 
     def summary(self) -> str:
         if not self.items:
             return "no landmarks found"
-        return ", ".join(f"{k} {v.t_mm:.0f} mm ({v.confidence:.1f})" for k, v in self.items.items())
+        return ", ".join(f"{k} {round(v.t_mm):d} mm ({v.confidence:.1f})" for k, v in self.items.items())
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,32 +169,24 @@ class Sections:
     minor: np.ndarray  # (m,) half the loop's extent across its principal (long) direction, mm
 
 
-def sections(mesh: trimesh.Trimesh, axis: LimbAxis,
-             step_mm: float = SECTION_STEP_MM) -> tuple[Sections, np.ndarray]:
+def loop_sections(mesh: trimesh.Trimesh, axis: LimbAxis,
+                  step_mm: float = SECTION_STEP_MM) -> tuple[Sections, np.ndarray]:
     """Cut ``mesh`` every ``step_mm`` along ``axis``; keep loops of ``MIN_LOOP_MM`` or more.
 
     Returns the sections and the links between loops: (p, 2) pairs (loop in a
     section, loop in the next proximal section) of one branch.
     """
-    t = np.arange(axis.t_distal + 0.5 * step_mm, axis.t_proximal, step_mm)
-    lines, to_3d, _ = trimesh.intersections.mesh_multiplane(
-        mesh, plane_origin=axis.origin, plane_normal=axis.direction, heights=t)
+    t, cuts = axis_sections(mesh, axis, step_mm)
     sec, per, cen, lo, hi, pts, minor = [], [], [], [], [], [], []
-    for k, segs2d in enumerate(lines):  # one iteration per section, vectorised inside
-        if len(segs2d) == 0:
-            continue
-        seg = plane_to_world(segs2d, to_3d[k])
-        labels, n = section_loops(seg)
-        lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
-        loop_len = np.bincount(labels, lengths, minlength=n)
-        mids = axis.coordinates(seg.mean(axis=1))
-        order = np.argsort(labels, kind="stable")
-        bounds = np.searchsorted(labels[order], np.arange(n + 1))
-        for j in np.flatnonzero(loop_len >= MIN_LOOP_MM):
+    for c in cuts:
+        mids = axis.coordinates(c.segments.mean(axis=1))
+        order = np.argsort(c.labels, kind="stable")
+        bounds = np.searchsorted(c.labels[order], np.arange(len(c.loop_length) + 1))
+        for j in np.flatnonzero(c.loop_length >= MIN_LOOP_MM):
             idx = order[bounds[j]:bounds[j + 1]]
-            p, w = mids[idx], lengths[idx]
-            sec.append(k)
-            per.append(loop_len[j])
+            p, w = mids[idx], c.lengths[idx]
+            sec.append(c.index)
+            per.append(c.loop_length[j])
             cen.append(w @ p / w.sum())
             lo.append(p[:, 1:].min(axis=0))
             hi.append(p[:, 1:].max(axis=0))
@@ -201,7 +222,7 @@ def sections(mesh: trimesh.Trimesh, axis: LimbAxis,
 
 def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
     """The landmarks of a skin mesh (mm) with the limb axis ``axis``."""
-    s, links = sections(mesh, axis)
+    s, links = loop_sections(mesh, axis)
     items: dict[str, Landmark] = {}
     notes: list[str] = []
     v_tuv = axis.coordinates(mesh.vertices)
@@ -235,6 +256,9 @@ def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
             items.update({lm.name: lm for lm in (knuckles, crease, wrist) if lm is not None})
     toes = False
     if thumb is None:
+        leg = _leg_axis(mesh, axis, _bends(s, main, axis, every=True))
+        if leg is not None:
+            return _lower_limb(mesh, *leg, notes)
         fingers = _finger_split(s)
         if fingers is not None and s.t[fingers[0]] < axis.t_distal + 0.35 * axis.length_mm:
             toes = True
@@ -249,10 +273,9 @@ def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
             if wrist is None or t_mm > wrist.t_mm + 100:
                 items["elbow"] = Landmark("elbow", point, t_mm, conf, how)
         elif toes:
-            items["ankle"] = Landmark("ankle", point, t_mm, conf, how + " (leg rises from the foot)")
-            heel = _heel(mesh, axis, v_tuv, t_joint)
-            if heel is not None:
-                items["heel"] = heel
+            # Toes seen but no leg axis found (too short a leg to fit): the bend is the ankle, roughly.
+            items["ankle"] = Landmark("ankle", point, t_mm, 0.5 * conf, how + " (leg rises from the foot; the "
+                                                                           "leg's own axis was not found)")
         else:
             # No hand, no foot: a bend is a joint, but which one the geometry does not say.
             items["joint"] = Landmark("joint", point, t_mm, 0.5 * conf, how + "; elbow or knee (no hand or foot "
@@ -349,7 +372,7 @@ def _thumb(mesh, axis, s: Sections, v_tuv, split_sec, chain, palm_chain):
     web_along = (web_tuv - mid) @ d
     base_tuv = mid + (web_along - WEB_TO_CMC_MM) * d
     skin = np.flatnonzero(near & (along > web_along))
-    world = lambda p: axis.origin + p[0] * axis.direction + p[1] * axis.u + p[2] * axis.v  # noqa: E731
+    world = lambda p: axis.origin + p[0] * axis.direction + p[1] * axis.u + p[2] * axis.v
     d_world = d[0] * axis.direction + d[1] * axis.u + d[2] * axis.v
     span = s.t[s.sec[chain[0]]] - s.t[s.sec[chain[-1]]]
     conf = float(np.clip(0.5 + span / 80.0, 0.5, 0.9))
@@ -440,7 +463,6 @@ def _hand(mesh, axis, s: Sections, main, v_tuv, thumb: Thumb, thumb_chain: list[
         normal = -normal  # the thumb rests palmar of the palm's plane
     palmar_lean = abs(normal @ thumb_side) / (np.linalg.norm(thumb_side) + 1e-9)
     palmar = normal[0] * axis.u + normal[1] * axis.v
-    radial = width_dir[0] * axis.u + width_dir[1] * axis.v
     # Knuckles: from the finger webs if the palm splits into fingers, else the palm's distal boundary.
     thumb_loops = np.zeros(len(s.sec), bool)
     thumb_loops[list(thumb_chain)] = True
@@ -495,20 +517,27 @@ def _world(axis: LimbAxis, tuv: np.ndarray) -> np.ndarray:
     return axis.origin + tuv[0] * axis.direction + tuv[1] * axis.u + tuv[2] * axis.v
 
 
-def _bends(s: Sections, main: np.ndarray, axis: LimbAxis) -> list[tuple[float, float, np.ndarray]]:
-    """(t, bend angle in degrees, centre point) of the sharpest bend of the main branch's centre line.
+def _bends(s: Sections, main: np.ndarray, axis: LimbAxis,
+           every: bool = False) -> list[tuple[float, float, np.ndarray]]:
+    """(t, bend angle in degrees, centre point) of the sharpest bend of the main branch's centre line,
+    or with ``every`` of each bend (sharpest first, ``2 x JOINT_WINDOW_MM`` apart at least).
 
     Only body sections count (main loop at least half the median perimeter), at
     least ``JOINT_WINDOW_MM`` from either end of the scan, and only where the
     centre line is straight (RMS under ``JOINT_STRAIGHT_MM``) on both sides.
     """
     k = np.flatnonzero(main >= 0)
-    if len(k) < 10:
+    return _centre_bends(s.t[k], s.centre[main[k]], s.perimeter[main[k]], axis, every)
+
+
+def _centre_bends(t: np.ndarray, cen: np.ndarray, per: np.ndarray, axis: LimbAxis,
+                  every: bool = False) -> list[tuple[float, float, np.ndarray]]:
+    """:func:`_bends` of a centre line given as section positions ``t``, centres (t, u, v) and perimeters."""
+    if len(t) < 10:
         return []
-    t, cen, per = s.t[k], s.centre[main[k]], s.perimeter[main[k]]
     body = per >= 0.5 * np.median(per)
     t, cen = t[body], cen[body]
-    best = None
+    found = []
     for i in range(len(t)):
         if t[i] - axis.t_distal < JOINT_WINDOW_MM or axis.t_proximal - t[i] < JOINT_WINDOW_MM:
             continue
@@ -520,9 +549,14 @@ def _bends(s: Sections, main: np.ndarray, axis: LimbAxis) -> list[tuple[float, f
         if max(r1, r2) > JOINT_STRAIGHT_MM:
             continue
         angle = float(np.degrees(np.arccos(np.clip(abs(d1 @ d2), -1, 1))))
-        if best is None or angle > best[1]:
-            best = (float(t[i]), angle, _world(axis, cen[i]))
-    return [best] if best is not None and best[1] > JOINT_BEND_DEG else []
+        if angle > JOINT_BEND_DEG:
+            found.append((float(t[i]), angle, _world(axis, cen[i])))
+    found.sort(key=lambda b: -b[1])
+    kept: list[tuple[float, float, np.ndarray]] = []
+    for b in found:
+        if all(abs(b[0] - c[0]) >= 2 * JOINT_WINDOW_MM for c in kept):
+            kept.append(b)
+    return kept if every else kept[:1]
 
 
 def _line_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -532,27 +566,174 @@ def _line_fit(points: np.ndarray) -> tuple[np.ndarray, float]:
     return vt[0], float(np.sqrt((sv[1:] ** 2).sum() / len(points)))
 
 
-def _line_dir(points: np.ndarray) -> np.ndarray:
-    c = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - c)
-    return vt[0]
+def _knee(t: np.ndarray, cen: np.ndarray, t_ankle: float) -> tuple[float, float, np.ndarray] | None:
+    """(t, angle in degrees, (t, u, v) point) of the knee: the best break of the leg's centre line
+    (sections' centres ``cen`` at ``t``, mm) into two straight lines, if they meet at ``KNEE_MIN_DEG``
+    or more and two lines fit it much better than one; else None."""
+    leg = (t > t_ankle + 40.0) & (t < t[-1] - KNEE_END_MM)  # above the foot's flare, short of the scan's end
+    t, cen = t[leg], cen[leg]
+    if len(t) < 10 or t[-1] - t[0] < 2 * KNEE_MIN_STRETCH_MM:
+        return None
+    one = _line_fit(cen)[1]
+    best = None
+    for i in range(len(t)):
+        if t[i] < max(t_ankle + KNEE_MIN_MM, t[0] + KNEE_MIN_STRETCH_MM) or t[i] > t[-1] - KNEE_MIN_STRETCH_MM:
+            continue
+        (d1, r1), (d2, r2) = _line_fit(cen[t <= t[i]]), _line_fit(cen[t >= t[i]])
+        rms = float(np.hypot(r1, r2))
+        if best is None or rms < best[0]:
+            best = (rms, i, d1, d2)
+    if best is None:
+        return None
+    rms, i, d1, d2 = best
+    angle = float(np.degrees(np.arccos(min(1.0, abs(d1 @ d2)))))
+    if angle < KNEE_MIN_DEG or rms > 0.5 * one:
+        return None
+    # The knee: where the two lines come closest (the shank's and the thigh's axes meet).
+    c1, c2 = cen[t <= t[i]].mean(axis=0), cen[t >= t[i]].mean(axis=0)
+    a, b = np.linalg.lstsq(np.stack([d1, -d2], axis=1), c2 - c1, rcond=None)[0]
+    point = 0.5 * (c1 + a * d1 + c2 + b * d2)
+    return float(point[0]), angle, point
 
 
-def _heel(mesh, axis: LimbAxis, v_tuv: np.ndarray, t_ankle: float) -> Landmark | None:
-    """The heel of a foot scanned along its length: the skin point furthest from the toes.
+def _normal_tensor(normals: np.ndarray, areas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors (columns) of the area-weighted skin normals' tensor."""
+    n = normals * np.sqrt(areas / areas.sum())[:, None]
+    return np.linalg.eigh(n.T @ n)
 
-    With toes at the distal end and the leg rising near the ankle, the heel is
-    the skin furthest along the axis proximally within ``JOINT_WINDOW_MM`` of the
-    ankle's level, below the leg (on the side away from where the leg rises).
+
+def _tube_axis(normals: np.ndarray, areas: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The axis of the tube the skin ``normals`` mostly belong to: the direction they are most
+    nearly perpendicular to, refitted to the walls alone (normals under ``TUBE_NORMAL_COS`` from it)."""
+    d = start
+    for _ in range(6):
+        wall = np.abs(normals @ d) < TUBE_NORMAL_COS
+        if wall.sum() < 10:
+            break
+        d = _normal_tensor(normals[wall], areas[wall])[1][:, 0]
+    return d
+
+
+def _leg_axis(mesh: trimesh.Trimesh, axis: LimbAxis, bends) -> tuple[LimbAxis, dict] | None:
+    """The leg's own axis if a bend of the scan joins a round leg to a flat foot at an angle, else None.
+
+    Either side of each bend (split square to the principal axis), the skin's
+    own tube axis (:func:`_tube_axis`). At an ankle they meet at
+    ``FOOT_MIN_ANGLE_DEG`` or more, the foot's dominant normal (sole and
+    instep) runs along the leg, the foot spans ``FOOT_MIN_LENGTH_MM`` across
+    the leg, and no other such bend lies on the foot's side. The best
+    (alignment x flatness) wins.
     """
-    near = np.abs(v_tuv[:, 0] - t_ankle) < 2 * JOINT_WINDOW_MM
-    if not near.any():
+    n, area, centres = mesh.face_normals, mesh.area_faces, mesh.triangles_center
+    t = axis.coordinates(centres)[:, 0]
+    total = area.sum()
+    cands, joints = [], []
+    for t_b, angle, point in bends:
+        sides = (t < t_b, t >= t_b)
+        if min(area[sides[0]].sum(), area[sides[1]].sum()) < SIDE_MIN_AREA * total:
+            continue
+        near = np.abs(t - t_b) < LEG_WINDOW_MM
+        tubes = [_tube_axis(n[sd & near], area[sd & near], _normal_tensor(n[sd & near], area[sd & near])[1][:, 0])
+                 for sd in sides]
+        between = float(np.degrees(np.arccos(min(1.0, abs(tubes[0] @ tubes[1])))))
+        if between < FOOT_MIN_ANGLE_DEG:
+            continue
+        joints.append(t_b)
+        for leg, foot in ((0, 1), (1, 0)):
+            d = tubes[leg]
+            if (area[sides[leg]] @ centres[sides[leg]] - area[sides[leg]].sum() * point) @ d < 0:
+                d = -d  # towards the leg
+            # The foot: the skin beyond the bend along the leg's axis (a split square to the principal
+            # axis would give it a slice of the leg too when that axis runs across the ankle).
+            below = ((centres - point) @ d < 0) & sides[foot]
+            if area[below].sum() < SIDE_MIN_AREA * total:
+                continue
+            w, vecs = _normal_tensor(n[below], area[below])
+            align, flat = abs(vecs[:, 2] @ d), w[2] - w[1]
+            fp = centres[below]
+            across = fp - np.outer(fp @ d, d)
+            across -= across.mean(axis=0)
+            f = np.linalg.svd(across, full_matrices=False)[2][0]
+            length = float(np.ptp(across @ f))
+            height = float(np.ptp(fp @ d))
+            if align < FOOT_MIN_ALIGN or length < FOOT_MIN_LENGTH_MM or height > FOOT_MAX_HEIGHT_MM:
+                continue
+            cands.append((align * flat, t_b, angle, between, leg, d, f, (sides[leg], below), length, align, height))
+    if not cands:
         return None
-    rises = v_tuv[near][:, 1:].mean(axis=0) - v_tuv[:, 1:].mean(axis=0)  # the leg's side, (u, v)
-    side = rises / (np.linalg.norm(rises) + 1e-9)
-    low = near & (((v_tuv[:, 1:] - v_tuv[:, 1:].mean(axis=0)) @ side) < 0)
-    if not low.any():
+    # A foot is an end: no other joint (segments meeting at an angle) on its side.
+    ends = [c for c in cands if not any(o != c[1] and (o < c[1]) == (c[4] == 1) for o in joints)]
+    if not ends:
         return None
-    i = np.flatnonzero(low)[np.argmax(v_tuv[low, 0])]
-    return Landmark("heel", np.asarray(mesh.vertices[i], float), float(v_tuv[i, 0] - axis.t_distal), 0.4,
-                    "skin point furthest from the toes near the ankle, on the sole's side")
+    score, t_b, angle, between, leg, d, f, sides, length, align, height = max(ends, key=lambda c: c[0])
+    leg_c = area[sides[0]] @ centres[sides[0]] / area[sides[0]].sum()
+    foot_c = area[sides[1]] @ centres[sides[1]] / area[sides[1]].sum()
+    f = f - (f @ d) * d
+    f /= np.linalg.norm(f)
+    if (foot_c - leg_c) @ f < 0:
+        f = -f  # towards the toes: the foot reaches further forwards than back (heel)
+    tv = mesh.vertices @ d - leg_c @ d
+    leg_axis = LimbAxis(leg_c, d, f, np.cross(d, f), float(tv.min()), float(tv.max()))
+    facts = {"bend_deg": round(between, 1), "alignment": round(float(align), 2), "flatness": round(float(score / align), 2),
+             "foot_length_mm": round(length, 1), "foot_height_mm": round(height, 1), "foot_side": "distal" if leg == 1 else "proximal"}
+    return leg_axis, facts
+
+
+def _lower_limb(mesh: trimesh.Trimesh, axis: LimbAxis, facts: dict, notes: list[str]) -> Landmarks:
+    """Landmarks of a leg on a foot, along the leg's own ``axis`` (t from the sole): the ankle
+    (malleoli level), heel, toe tip and the knee if the scan reaches it."""
+    v = np.asarray(mesh.vertices, float)
+    tuv = axis.coordinates(v)
+    t0 = axis.t_distal
+    items: dict[str, Landmark] = {}
+    low = int(np.argmin(tuv[:, 0]))
+    items["distal_end"] = Landmark("distal_end", v[low], 0.0, 1.0, "lowest skin point along the leg's axis (the sole)",
+                                   -axis.direction)
+    notes = [*notes, (f"a leg on a foot: the leg's own axis meets the foot's at {facts['bend_deg']:.0f} degrees, the "
+                      f"foot spans {facts['foot_length_mm']:.0f} mm across it; t measured up the leg from the sole")]
+    prof = profile(mesh, axis)
+    per = prof.perimeter_mm
+    ok = per > 0
+    top = axis.t_proximal - 10.0
+    lo, hi = t0 + ANKLE_SEARCH_MM[0], min(t0 + ANKLE_SEARCH_MM[1], top)
+    search = np.flatnonzero(ok & (prof.t >= lo) & (prof.t <= hi))
+    if len(search) == 0:
+        notes.append("no section of the leg above the foot to find the ankle in")
+        return Landmarks("lower", items, notes=tuple(notes), axis=axis)
+    narrow = search[np.argmin(per[search])]
+    below = np.flatnonzero(ok & (prof.t < prof.t[narrow]) & (per > ANKLE_FLARE * per[narrow]))
+    if len(below) == 0:
+        notes.append("the leg does not widen into a foot along its axis: no ankle")
+        return Landmarks("lower", items, notes=tuple(notes), axis=axis)
+    k = int(below.max())
+    t_ankle = float(prof.t[k])
+    sharp = float(np.clip((per[k] - per[narrow]) / per[narrow], 0.0, 1.0))
+    conf = float(np.clip(0.35 + 0.5 * facts["alignment"] * sharp + 0.15 * (facts["bend_deg"] > 60), 0.3, 0.8))
+    above = ok & (prof.t > t_ankle + 10.0) & (prof.t < t_ankle + 40.0)
+    centre = prof.centre[above].mean(axis=0) if above.any() else axis.point(t_ankle)
+    centre = centre + (t_ankle - (centre - axis.origin) @ axis.direction) * axis.direction
+    items["ankle"] = Landmark("ankle", centre, t_ankle - t0, conf,
+                              f"malleoli level: where the leg's section, walking down from its narrowest "
+                              f"({per[narrow]:.0f} mm around, {prof.t[narrow] - t0:.0f} mm above the sole), grows "
+                              f"past {ANKLE_FLARE:g} x into heel and instep", axis.direction.copy())
+    foot = tuv[:, 0] < t_ankle
+    if foot.any():
+        i = np.flatnonzero(foot)[np.argmin(tuv[foot, 1])]
+        items["heel"] = Landmark("heel", v[i], float(tuv[i, 0] - t0), 0.6,
+                                 "the heel's back: the skin point below the ankle furthest behind the leg, away "
+                                 "from the toes", -axis.u)
+        j = np.flatnonzero(foot)[np.argmax(tuv[foot, 1])]
+        items["toe_tip"] = Landmark("toe_tip", v[j], float(tuv[j, 0] - t0), 0.7,
+                                    "the skin point below the ankle furthest forwards (the foot's direction)", axis.u)
+    knee = _knee(prof.t[ok], axis.coordinates(prof.centre[ok]), t_ankle)
+    if knee is not None:
+        t_k, angle, point = knee
+        items["knee"] = Landmark("knee", _world(axis, point), t_k - t0,
+                                 float(np.clip((angle - KNEE_MIN_DEG) / 30.0 + 0.45, 0.45, 0.8)),
+                                 f"the leg's centre line (its sections' centres) turns by {angle:.0f} degrees "
+                                 f"{t_k - t_ankle:.0f} mm above the ankle: the shank's and the thigh's lines meet")
+    else:
+        notes.append(f"no knee: the scan reaches {axis.t_proximal - t_ankle:.0f} mm above the ankle and the leg's "
+                     f"centre line does not turn (by {KNEE_MIN_DEG:g} degrees or more) {KNEE_MIN_MM:g} mm or more "
+                     f"above it")
+    return Landmarks("lower", items, notes=tuple(notes), axis=axis)
