@@ -27,21 +27,31 @@ def test_units_inferred_from_size(tmp_path, skin, unit, scale):
     assert np.allclose(np.ptp(mesh.vertices, axis=0), np.ptp(skin.vertices, axis=0), rtol=1e-5)
 
 
-def test_ambiguous_units_are_refused_with_the_sizes(skin):
-    # In cm the forearm is 25 units long: as cm 250 mm, as inches 635 mm, both a limb.
+def test_cm_is_preferred_to_inches_when_both_fit(skin):
+    # In cm the forearm is 25 units long: as cm 250 mm, as inches 635 mm, both a limb: cm it is.
     scaled = skin.copy()
     scaled.apply_scale(0.1)
-    with pytest.raises(InputError, match="ambiguous") as err:
-        prepare_scan(scaled, source="forearm_cm.stl")
-    message = str(err.value)
-    assert "forearm_cm.stl" in message and "--units cm" in message and "--units in" in message
-    length = piece_shape(skin).extent[0]  # along the principal axis
-    assert f"cm: {length:.4g}"[:7] in message and f"in: {2.54 * length:.4g}"[:7] in message
     length = np.ptp(skin.vertices, axis=0).max()
-    mesh, rep = prepare_scan(scaled, "cm")
-    assert rep.units == "cm" and np.ptp(mesh.vertices, axis=0).max() == pytest.approx(length, rel=1e-3)
+    mesh, rep = prepare_scan(scaled, source="forearm_cm.stl")
+    assert rep.units == "cm" and rep.units_inferred
+    assert np.ptp(mesh.vertices, axis=0).max() == pytest.approx(length, rel=1e-3)
+    assert rep.unit_sizes_mm["in"][0] == pytest.approx(2.54 * rep.unit_sizes_mm["cm"][0], rel=1e-3)
+    mesh, rep = prepare_scan(scaled, "in")
+    assert rep.units == "in" and np.ptp(mesh.vertices, axis=0).max() == pytest.approx(2.54 * length, rel=1e-3)
     mesh, rep = prepare_scan(scaled, scale_mm_per_unit=25.4)
     assert rep.units == "scale" and rep.scale_to_mm == 25.4
+
+
+def test_ambiguous_metric_units_are_refused_with_the_sizes():
+    # A cylinder 100 x 30 units: as mm a small forearm, as cm a 1 m x 30 cm thigh.
+    piece = trimesh.creation.cylinder(radius=15.0, height=100.0, sections=48)
+    with pytest.raises(InputError, match="ambiguous") as err:
+        prepare_scan(piece, source="segment.stl")
+    message = str(err.value)
+    assert "segment.stl" in message and "--units mm" in message and "--units cm" in message
+    assert "mm: 100 x 30 mm" in message and "cm: 1000 x 300 mm" in message and "in: 2540" in message
+    mesh, rep = prepare_scan(piece, "mm")
+    assert rep.units == "mm"
 
 
 def test_units_given_explicitly_override_inference(tmp_path, skin):

@@ -14,10 +14,12 @@ Real scans come with every defect a triangle soup can have. In this order:
    ``MAX_BOX_FILL`` of its extent box, so a cube is not one), and in mm its
    length and width lie in ``LIMB_LENGTH_MM`` and ``LIMB_WIDTH_MM``.
 3. Units: ``auto`` tries mm, cm, m and inches on the limb-shaped pieces and
-   takes the one unit in which one of them is the size of a body segment;
-   none or several plausible units is an error listing the size each unit
-   gives (cm and inches, 2.54x apart, are often both plausible: then the file
-   needs ``units`` or ``scale_mm_per_unit``).
+   takes the one unit in which one of them is the size of a body segment.
+   When inches and one metric unit both fit (cm and inches, 2.54x apart, often
+   do), the metric unit is taken: scanners and their software write mm, cm or
+   m, so an inch file is the rare one and needs ``units="in"``. No plausible
+   unit, or two metric ones (mm and cm both fit a limb 80-120 units long), is
+   an error listing the size each unit gives.
 4. The limb is the largest limb-like piece (shape, and size under ``auto``; given
    units are trusted for size); a second limb-like piece of at
    least ``SECOND_LIMB_AREA`` of its area is an error rather than a silent
@@ -51,6 +53,7 @@ from ..errors import InputError
 
 SCAN_SUFFIXES = (".stl", ".obj", ".ply")
 UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+METRIC_UNITS = ("mm", "cm", "m")  # preferred under auto when inches fit too
 # A body segment worth a splint: a hand with forearm is ~80 mm wide and ~300 mm
 # long, a whole leg ~1,000 mm long; a finger is too small for this lattice.
 LIMB_LENGTH_MM = (80.0, 1200.0)
@@ -148,7 +151,8 @@ def piece_shape(mesh: trimesh.Trimesh) -> PieceShape:
 def infer_units(shapes: list[PieceShape]) -> str:
     """The one unit in which a limb-shaped piece is the size of a body segment.
 
-    Raises ValueError naming the size each unit gives when none or several fit.
+    Metric is preferred when inches fit too (see the module docstring). Raises
+    ValueError naming the size each unit gives when none or two metric units fit.
     """
     limbs = [s for s in shapes if s.limb_shaped]
     if not limbs:
@@ -157,8 +161,11 @@ def infer_units(shapes: list[PieceShape]) -> str:
                          f"({' x '.join(f'{e:.4g}' for e in biggest.extent)} in file units) is no "
                          f"body segment, {biggest.why_not()}")
     fits = [u for u, scale in UNIT_SCALE.items() if any(s.plausible(scale) for s in limbs)]
+    metric = [u for u in fits if u in METRIC_UNITS]
     if len(fits) == 1:
         return fits[0]
+    if len(fits) > 1 and len(metric) == 1:
+        return metric[0]  # cm and inches both fit (2.54x apart): scanners write metric units
     main = max(limbs, key=lambda s: s.area)
     sizes = ", ".join(f"{u}: {scale * main.extent[0]:.4g} x {scale * main.extent[1]:.4g} mm"
                       for u, scale in UNIT_SCALE.items())
@@ -167,8 +174,8 @@ def infer_units(shapes: list[PieceShape]) -> str:
     if not fits:
         raise ValueError(f"size fits no unit: the limb would be {sizes} (length x width); {rng}; "
                          f"pass --scale MM_PER_UNIT (or --units)")
-    raise ValueError(f"units are ambiguous: {' and '.join(fits)} both give a plausible limb ({sizes}); "
-                     f"pass --units {fits[0]} or --units {fits[1]} (or --scale MM_PER_UNIT)")
+    raise ValueError(f"units are ambiguous: {' and '.join(metric)} both give a plausible limb ({sizes}); "
+                     f"pass --units {metric[0]} or --units {metric[1]} (or --scale MM_PER_UNIT)")
 
 
 def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
