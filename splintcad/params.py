@@ -203,8 +203,8 @@ class DesignParams:
     palmar crease, thumb), ``sleeve`` uses the trim positions above.
     """
 
-    units: str = _field("auto", "unit of the scan file; auto infers mm/cm/m/in from the limb's size and "
-                                "refuses a size that fits none or several", type=str, choices=UNITS)
+    units: str = _field("auto", "unit of the scan file; auto infers mm/cm/m/in from the limb's size "
+                                "(metric when inches fit too) and refuses a size that fits none or two metric units", type=str, choices=UNITS)
     scale_mm_per_unit: float | None = _field(None, "mm per unit of a unitless scan file (overrides units)",
                                              unit="mm", min=0.0, max=1e6, min_exclusive=True, optional=True)
     bar_radius_mm: float = _field(BAR_RADIUS_MM, "radius of every bar; bar centrelines sit this far off the skin (mm)",
