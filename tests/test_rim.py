@@ -52,3 +52,13 @@ def test_rim_bars_never_close_a_hole():
     # Thinned only where needed: 13 mm triangles keep their 3 mm rim bars.
     wide = rim_band(cylinder_lattice(nu=6, nv=5), rim_radius_mm=3.0, node_radius_factor=1.25)
     assert wide.facts["rim_bars_thinned"] == 0 and (wide.bar_radii[wide.bar_radii > 2.0] == 3.0).all()
+
+
+def test_unoptimised_drafts_keep_every_hole_open_with_rim_bars(example_draft_state, wrist_draft_state):
+    """optimizer = "off": the remesher's draft goes to the rim band as it is; its rim bars close nothing."""
+    from splintcad.params import DesignParams
+
+    p = DesignParams()
+    for state, _ in (example_draft_state, wrist_draft_state):
+        band = rim_band(state.draft, p.rim_bar_radius, p.node_radius_factor, p.node_radius_mm)
+        assert band.facts["closed_holes_with_rim_bars"] == 0 == closed_holes(band.lattice, band.bar_radii)

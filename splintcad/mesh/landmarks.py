@@ -278,7 +278,7 @@ def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
                                                                            "leg's own axis was not found)")
         else:
             # No hand, no foot: a bend is a joint, but which one the geometry does not say.
-            items["joint"] = Landmark("joint", point, t_mm, 0.5 * conf, how + "; elbow or knee (no hand or foot "
+            items["joint"] = Landmark("joint", point, t_mm, 0.5 * conf, how + "; elbow, knee or shoulder (no hand or foot "
                                                                             "seen to tell which)")
     return Landmarks(limb, items, thumb, knuckle_dir, palmar, tuple(notes))
 
