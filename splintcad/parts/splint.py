@@ -61,6 +61,7 @@ from .split import (
     VOLUME_REL_ERROR,
     coaxiality,
     common_volume,
+    face_separation,
     fuse_holders,
     hole_radii,
     is_valid,
@@ -360,7 +361,9 @@ def make_splint(
     dropped = sum(sum(v) for v in cut["dropped"].values())
     # No common volume: each part lies wholly on its side of the gap (exact distances from the plane;
     # after a local split, of the faces it made: the others lie beyond the gap by their boxes).
-    apart = {k: separation(cut["near"][k], plane) for k in PART_NAMES}
+    apart = ({k: face_separation(subshapes(cut["near"][k], TopAbs_FACE), plane, sign)
+              for k, sign in zip(PART_NAMES, (1, -1))} if cut["method"] == "local"
+             else {k: separation(cut["near"][k], plane) for k in PART_NAMES})
     half_gap = 0.5 * params.split_gap_mm
     if apart["top"] < half_gap - 1e-6 or apart["bottom"] > -half_gap + 1e-6:
         raise StageError(f"the parts reach across the split gap (top {apart['top']:+.4f} mm, bottom "

@@ -33,10 +33,11 @@ from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
 from OCP.TopoDS import TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 
-from ..brep.occ import is_valid, solids_of, subshapes, volume_and_centre  # noqa: F401  (re-exported)
+from ..brep.occ import compound, is_valid, solids_of, subshapes, volume_and_centre  # noqa: F401  (re-exported)
 from ..errors import StageError
 from ..templates import axis_deviation
 from .holders import SplitPlane
+from .local_split import face_boxes
 
 #: A dropped fragment larger than this fraction of its part's volume is an error, not a crumb.
 MAX_FRAGMENT_FRACTION = 0.01
@@ -228,6 +229,41 @@ def separation(shape: TopoDS_Shape, plane: SplitPlane) -> float:
     vertex = TopoDS.Vertex_s(TopExp_Explorer(shape, TopAbs_VERTEX).Current())
     side = float(plane.signed_distance(np.array(BRep_Tool.Pnt_s(vertex).Coord())))
     return float(np.copysign(dist.Value(), side))
+
+
+def face_separation(faces: Sequence[TopoDS_Shape], plane: SplitPlane, side: int) -> float:
+    """:func:`separation` of the part that ``faces`` bound on ``side`` (+1 top, -1 bottom), exact, doing
+    the costly distance only where it can decide: a planar face parallel to the split plane lies at
+    the distance of any of its points, and a face whose bounding box keeps farther than the nearest of
+    those cannot be nearer; BRepExtrema measures the rest."""
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.GeomAbs import GeomAbs_Plane
+    from OCP.TopAbs import TopAbs_VERTEX
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+
+
+    faces = list(faces)
+    nearest = float("inf")
+    rest = []
+    for f in faces:
+        surface = BRepAdaptor_Surface(f)
+        if surface.GetType() == GeomAbs_Plane:
+            normal = np.array(surface.Plane().Axis().Direction().Coord())
+            if abs(abs(float(normal @ plane.normal)) - 1.0) < 1e-12:
+                vertex = TopoDS.Vertex_s(TopExp_Explorer(f, TopAbs_VERTEX).Current())
+                nearest = min(nearest, side * float(plane.signed_distance(np.array(BRep_Tool.Pnt_s(vertex).Coord()))))
+                continue
+        rest.append(f)
+    if rest:
+        boxes = face_boxes(rest)
+        centre, extent = 0.5 * (boxes[:, :3] + boxes[:, 3:]), 0.5 * (boxes[:, 3:] - boxes[:, :3])
+        low = side * ((centre - plane.point) @ plane.normal) - extent @ np.abs(plane.normal)
+        open_ = [f for f, lo in zip(rest, low) if lo < nearest]
+        if open_:
+            nearest = min(nearest, side * separation(compound(open_), plane))
+    return side * nearest
 
 
 def hole_radii(holder: Any) -> list[float]:
