@@ -1,14 +1,19 @@
 """Time of each pipeline stage on the built-in example and the real wrist scan.
 
-    .venv/bin/python bench/bench_pipeline.py [--runs 3] [--stages draft|all]
+    .venv/bin/python bench/bench_pipeline.py [--runs 3] [--stages draft|all] [--only example|wrist]
 
-Prints the median of ``--runs`` runs per stage (s) and the lattice measures.
+Prints the median of ``--runs`` runs per stage (s), of the process's CPU time per stage
+(s, this process and its B-rep workers: comparable when the machine is shared), the
+splint stage's own steps, and the lattice measures.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
+import time
 from pathlib import Path
 
 from splintcad.lattice.measure import measure
@@ -18,24 +23,54 @@ from splintcad.pipeline import DRAFT_STAGES, EXAMPLE, STAGES, BuildState, run_st
 WRIST = Path(__file__).resolve().parents[2] / "shared" / "data" / "wrist_scan.obj"
 
 
+def _cpu_timed(run, name: str, into: dict):
+    """The stage ``run``, recording the CPU seconds it took (this process and reaped workers) in ``into``."""
+    def timed(state):
+        def now() -> float:
+            child = resource.getrusage(resource.RUSAGE_CHILDREN)
+            return time.process_time() + child.ru_utime + child.ru_stime
+        start = now()
+        try:
+            return run(state)
+        finally:
+            into[name] = now() - start
+    return timed
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--stages", choices=("draft", "all"), default="all")
+    ap.add_argument("--only", choices=("example", "wrist"), default=None)
     args = ap.parse_args()
     stages = DRAFT_STAGES if args.stages == "draft" else STAGES
-    sources = [EXAMPLE] + ([str(WRIST)] if WRIST.is_file() else [])
+    sources = ([EXAMPLE] if args.only != "wrist" else []) + \
+              ([str(WRIST)] if WRIST.is_file() and args.only != "example" else [])
     for source in sources:
         times: dict[str, list[float]] = {}
+        cpu: dict[str, list[float]] = {}
+        steps: dict[str, list[float]] = {}
+        loads = []
         for _ in range(args.runs):
-            state, report = run_stages(BuildState(source, DesignParams()), stages, progress=None)
+            stage_cpu: dict[str, float] = {}
+            timed = [(name, _cpu_timed(run, name, stage_cpu)) for name, run in stages]
+            state, report = run_stages(BuildState(source, DesignParams()), timed, progress=None)
+            loads.append(os.getloadavg()[0])
             for name, t in report["timings_s"].items():
                 times.setdefault(name, []).append(t)
+                cpu.setdefault(name, []).append(stage_cpu.get(name, float("nan")))
+            for name, t in report["stages"].get("splint", {}).get("seconds", {}).items():
+                steps.setdefault(name, []).append(t)
         label = "built-in example" if source == EXAMPLE else Path(source).name
-        print(f"\n{label}: median of {args.runs} runs")
+        print(f"\n{label}: median of {args.runs} runs (load average {statistics.median(loads):.1f} on "
+              f"{os.cpu_count()} cores)")
+        print(f"  {'stage':<10} {'wall':>7}   {'cpu':>7}")
         for name, ts in times.items():
-            print(f"  {name:<10} {statistics.median(ts):7.2f} s")
-        print(f"  {'total':<10} {sum(statistics.median(ts) for ts in times.values()):7.2f} s")
+            print(f"  {name:<10} {statistics.median(ts):7.2f} s {statistics.median(cpu[name]):7.2f} s")
+        print(f"  {'total':<10} {sum(statistics.median(ts) for ts in times.values()):7.2f} s "
+              f"{sum(statistics.median(c) for c in cpu.values()):7.2f} s")
+        if steps:
+            print("  splint steps (wall): " + ", ".join(f"{k} {statistics.median(v):.2f} s" for k, v in steps.items()))
         print(f"  draft:   {measure(state.draft).summary()}")
         print(f"  lattice: {measure(state.lattice).summary()}")
 
