@@ -63,7 +63,7 @@ def test_placement_frames_lie_in_the_split_plane(setup, angle):
         assert abs(np.cross(p.z_axis, p.x_axis) @ plane.normal) == pytest.approx(1.0)  # +Y = split normal
     t = np.array([p.t_mm for p in pl[:3]])
     assert np.allclose(np.diff(t), np.diff(t)[0])  # evenly spaced
-    margin = 0.5 * length + lattice.bar_radius_mm
+    margin = 0.5 * (length + lattice.bar_radius_mm)  # the end walls cut through the rim bars
     assert t[0] == pytest.approx(margin) and t[-1] == pytest.approx(lattice.vertices[:, 2].max() - margin)
 
 

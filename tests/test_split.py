@@ -60,7 +60,38 @@ def tube_splint():
 
 
 def test_tube_splint(tube_splint):
-    check_splint(tube_splint[2])
+    s = tube_splint[2]
+    check_splint(s)
+    # the fast way: one general fuse of the faces near the holders and the gap, the rest left as it is
+    assert s.report["split_method"] == "local" and not s.report["moved_holders"]
+    local, of = map(int, s.report["split_local_faces"].split(" of "))
+    assert 0 < local < of
+
+
+def test_a_failed_local_split_moves_the_holders_then_falls_back(tube_splint, monkeypatch):
+    """A local split whose check names a holder moves it on along its line and tries again; one that
+    names none goes to the booleans of the whole solid. Both give the same checked parts."""
+    import splintcad.parts.splint as sp
+    from splintcad.parts.local_split import LocalSplitError
+
+    lattice, solid, first = tube_splint
+    calls = []
+
+    def failing(*args, **kwargs):
+        calls.append(1)
+        raise LocalSplitError("an edge bounds 3 faces", (0,) if len(calls) == 1 else ())
+
+    monkeypatch.setattr(sp, "split_local", failing)
+    axis, skin = lifted_tube()[1:]
+    s = make_splint(lattice, axis, skin, DesignParams(holders_per_side=2), solid=solid)
+    check_splint(s)
+    r = s.report
+    assert len(calls) == 2 and r["split_method"] == "whole" and "3 faces" in r["split_local_error"]
+    assert r["moved_holders"] == ["holder_a0"]
+    moved = next(h for h in r["holders"] if h["name"] == "holder_a0")
+    before = next(h for h in first.report["holders"] if h["name"] == "holder_a0")
+    assert abs(moved["t_mm"] - before["t_mm"]) >= 0.5
+    assert r["total_weight_g"] == pytest.approx(first.report["total_weight_g"], rel=0.02)
 
 
 def test_holder_volumes_are_added(tube_splint):

@@ -283,8 +283,10 @@ def place_holders(
         per_side: holders per split line.
         holder_length_mm: the holder's extent along the axis (X).
         rim_margin_mm: distance from each end of the split line to the nearest
-            holder centre; default half the holder length plus a bar radius,
-            so the holder ends a bar radius inside the rim bar's centreline.
+            holder centre; default half the holder length plus half a bar radius,
+            so the holder's end wall cuts through the rim bar (a bar radius from its
+            centreline it would touch a rim bar square to the axis along a line, a
+            tangency the fuse cannot resolve).
         normal_radius_mm: radius over which the surface normal is averaged;
             default half the holder length.
         t_window: (min, max) axial coordinates (mm from ``axis.origin``) the
@@ -294,7 +296,7 @@ def place_holders(
     Returns placements side +1 first, each line distal to proximal.
     """
     surface = lattice.support.mesh
-    margin = 0.5 * holder_length_mm + lattice.bar_radius_mm if rim_margin_mm is None else rim_margin_mm
+    margin = 0.5 * (holder_length_mm + lattice.bar_radius_mm) if rim_margin_mm is None else rim_margin_mm
     radius = 0.5 * holder_length_mm if normal_radius_mm is None else normal_radius_mm
     out: list[Placement] = []
     for line in split_lines(surface, axis, plane):

@@ -24,7 +24,7 @@ edge it does not split), so each side's faces close into shells without
 sewing; every edge must bound exactly two faces of a side. Each shell becomes
 a solid; per side the largest is the part and the others are crumbs.
 
-Checks (a failure raises :class:`~splintcad.errors.StageError`, and the caller
+Checks (a failure raises :class:`LocalSplitError`, a ``StageError``, and the caller
 falls back to the whole-solid booleans of :mod:`splintcad.parts.split`): a
 classification point within ``CLASSIFY_TOLERANCE_MM`` of another solid's
 boundary; an edge of a side bounding other than two faces; a shell that does
@@ -147,7 +147,7 @@ def _inner_points(faces: Sequence[TopoDS_Shape], context: IntTools_Context) -> n
     for k, face in enumerate(faces):
         p, uv = gp_Pnt(), gp_Pnt2d()
         if BOPTools_AlgoTools3D.PointInFace_s(face, p, uv, context) != 0:
-            raise StageError("local split: no point found inside a split face")
+            raise LocalSplitError("local split: no point found inside a split face")
         pts[k] = p.Coord()
     return pts
 
@@ -252,19 +252,25 @@ def _components(faces: list, holder_boxes: np.ndarray | None = None) -> list[lis
         cols.append(index.FindIndex(around.Last()) - 1)
     if bad:
         at = np.array([p for _, p in bad])
-        near = [] if holder_boxes is None else [
-            k for k, box in enumerate(holder_boxes)
-            if np.all((at >= box[:3] - 1.0) & (at <= box[3:] + 1.0), axis=1).any()]
+        near = _holders_at(holder_boxes, at)
         raise LocalSplitError(f"local split: {len(bad)} edges of a part bound other than two faces "
                               f"(the first {bad[0][0]}, at {np.round(at[0], 2).tolist()})", near)
     n = index.Extent()
     if n != len(faces):
-        raise StageError("local split: a face appears twice in a part")
+        raise LocalSplitError("local split: a face appears twice in a part")
     _, label = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)), directed=False)
     groups: dict[int, list] = {}
     for f, g in zip(faces, label.tolist()):
         groups.setdefault(g, []).append(f)
     return [groups[g] for g in sorted(groups)]
+
+
+def _holders_at(holder_boxes: np.ndarray | None, points: np.ndarray) -> list[int]:
+    """The holders whose boxes (grown by 1 mm) hold any of the points."""
+    if holder_boxes is None:
+        return []
+    return [k for k, box in enumerate(holder_boxes)
+            if np.all((points >= box[:3] - 1.0) & (points <= box[3:] + 1.0), axis=1).any()]
 
 
 def _solid(faces: list) -> TopoDS_Shape:
@@ -275,7 +281,7 @@ def _solid(faces: list) -> TopoDS_Shape:
     shell.Closed(True)
     solid = BRepBuilderAPI_MakeSolid(shell).Solid()
     if not BRepLib.OrientClosedSolid_s(solid):
-        raise StageError("local split: a shell of a part does not bound a solid")
+        raise LocalSplitError("local split: a shell of a part does not bound a solid")
     return solid
 
 
@@ -287,10 +293,11 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
 
     Each side keeps its largest solid; smaller ones (crumbs, below ``max_fragment_fraction`` of it)
     are dropped and reported. ``face_volumes`` (mm^3, optional): what each face of ``lattice`` (in
-    ``subshapes(lattice, TopAbs_FACE)`` order) adds to its volume, as the B-rep builder measured it. Raises :class:`StageError` when a check fails (see the module).
+    ``subshapes(lattice, TopAbs_FACE)`` order) adds to its volume, as the B-rep builder measured it.
+    Raises :class:`LocalSplitError` (a :class:`StageError`) when a check fails (see the module).
     """
     if gap_mm <= 0:
-        raise StageError("local split: needs a gap > 0 (two planes)")
+        raise LocalSplitError("local split: needs a gap > 0 (two planes)")
     times: dict[str, float] = {}
     t = time.perf_counter()
     n, p0, half = np.asarray(plane.normal, float), np.asarray(plane.point, float), 0.5 * gap_mm
@@ -348,7 +355,7 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     op.SetUseOBB(True)
     op.Perform()
     if op.HasErrors():
-        raise StageError("local split: OCCT's general fuse failed")
+        raise LocalSplitError("local split: OCCT's general fuse failed")
     times["fuse"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -391,8 +398,10 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
             states[others] = np.maximum(states[others], s.state(pts[others]))
     kinds = [{k for k, _ in tg} for tg in tags]
     # A lattice, holder or cutter piece's point is tested against the lattice; it may not lie on its boundary.
-    if np.any((np.abs(depth) < CLASSIFY_TOLERANCE_MM) & np.array(["lattice" not in k for k in kinds])):
-        raise StageError("local split: a split face lies on the lattice's boundary")
+    on_lattice = (np.abs(depth) < CLASSIFY_TOLERANCE_MM) & np.array(["lattice" not in k for k in kinds])
+    if on_lattice.any():
+        raise LocalSplitError("local split: a split face lies on the lattice's boundary",
+                              _holders_at(holder_boxes, pts[on_lattice]))
     times["classify"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -404,7 +413,8 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     for i, (face, kind) in enumerate(zip(parts, kinds)):
         if "cap" in kind:
             if len(kind) > 1 or in_holder[i] == ON or in_cutter[i] == ON:
-                raise StageError("local split: a face lies in a split plane")
+                raise LocalSplitError("local split: a face lies in a split plane",
+                                      _holders_at(holder_boxes, pts[i:i + 1]))
             k = next(iter(tags[i]))[1]
             if (inside_lattice[i] or in_holder[i] == IN) and in_cutter[i] == OUT:
                 caps[k].append(_reversed(face) if k == 0 else face)  # outward: towards the gap
@@ -415,13 +425,14 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
         elif "holder" in kind:
             keep, oriented = not inside_lattice[i] and in_cutter[i] == OUT and in_holder[i] == OUT, face
             if in_holder[i] == ON:
-                raise StageError("local split: two holders touch")
+                raise LocalSplitError("local split: two holders touch", _holders_at(holder_boxes, pts[i:i + 1]))
         elif "cutter" in kind:
             # Inside the lattice: a bar through a hole; on a holder: the holder's own hole wall.
             keep, oriented = (inside_lattice[i] or in_holder[i] == IN) and in_cutter[i] == OUT, _reversed(face)
         else:  # the lattice
             if in_holder[i] == ON or in_cutter[i] == ON:
-                raise StageError("local split: a lattice face touches a holder without crossing it")
+                raise LocalSplitError("local split: a lattice face touches a holder without crossing it",
+                                      _holders_at(holder_boxes, pts[i:i + 1]))
             keep, oriented = in_holder[i] == OUT and in_cutter[i] == OUT, face
         kept[i] = keep
         if keep:
@@ -443,7 +454,7 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
                                    holder_boxes)
     new = compound([f for f, _, _ in boundary] + caps[0] + caps[1])
     if not BRepCheck_Analyzer(new, True, True).IsValid():
-        raise StageError("local split: BRepCheck finds a split face invalid")
+        raise LocalSplitError("local split: BRepCheck finds a split face invalid")
     times["assemble"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -477,9 +488,9 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
         solids = sorted(((g, float(sum(index[id(f)] for f in g))) for g in groups[name]), key=lambda s: -s[1])
         main, rest = solids[0], [v for _, v in solids[1:]]
         if main[1] <= 0:
-            raise StageError(f"local split: {name} has no volume")
+            raise LocalSplitError(f"local split: {name} has no volume")
         if rest and max(rest) > max_fragment_fraction * main[1]:
-            raise StageError(f"the split leaves {name} in {len(solids)} pieces; the second is {max(rest):.1f} mm3 "
+            raise LocalSplitError(f"the split leaves {name} in {len(solids)} pieces; the second is {max(rest):.1f} mm3 "
                              f"({100 * max(rest) / main[1]:.1f} % of the main one), too large to drop")
         out[name] = _solid(main[0])
         volumes[name] = main[1]
