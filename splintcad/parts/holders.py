@@ -659,7 +659,7 @@ def fit_holder(placement: Placement, template: Any, line: SplitLine, surface: tr
             if result is not None:
                 return candidate, result
     raise StageError(f"{placement.name} at t = {placement.t_from_distal_mm:.1f} mm from the distal end: the split "
-                     f"line on side {placement.side:+d} has no bars under a holder within {reach:.0f} mm "
+                     f"line on side {placement.side:+d} has no bars reaching into a holder within {reach:.0f} mm "
                      f"(the line runs {line.t_range[1] - line.t_range[0]:.0f} mm along the axis); change "
                      f"holders_per_side (now {per_side}) or split_angle_deg (now {plane.angle_deg:g})")
 
