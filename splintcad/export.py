@@ -505,6 +505,17 @@ def unpinch(vertices: np.ndarray, faces: np.ndarray, face_ids: np.ndarray,
     return vertices, faces, flips, splits
 
 
+def merge_by_position(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) with the vertices an STL file cannot tell apart (the same float32
+    coordinates) made one, in first-seen order (deterministic)."""
+    key = np.ascontiguousarray(np.asarray(vertices, np.float32)).view(np.dtype((np.void, 12))).ravel()
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return np.asarray(vertices, float)[first[order]], rank[inverse.ravel()][np.asarray(faces)]
+
+
 def closed_surface(faces: np.ndarray) -> tuple[bool, int]:
     """(closed, pinched edges) of a triangle mesh given by vertex ids.
 
@@ -641,7 +652,16 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
         if not closed:
             raise StageError(f"{name}: tessellation is not watertight")
         vertices, faces, flips, splits = unpinch(vertices, faces, face_ids)
+        # As an STL reader sees it: vertices at the same (float32) position are one. Two sheets of the
+        # B-rep that meet at distinct vertices of the same place share an edge then: split it too.
+        vertices, faces = merge_by_position(vertices, faces)
         closed, pinched = closed_surface(faces)
+        if closed and pinched:
+            ids = np.concatenate([face_ids, np.full(max(len(faces) - len(face_ids), 0), -1)])[:len(faces)]
+            vertices, faces, more_flips, more_splits = unpinch(vertices, faces, ids)
+            flips, splits = flips + more_flips, splits + more_splits
+            vertices, faces = merge_by_position(vertices, faces)
+            closed, pinched = closed_surface(faces)
         if closed and pinched == 0:
             break
     else:
