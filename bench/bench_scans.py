@@ -5,13 +5,15 @@
 For each scan: the median over ``--runs`` runs of each stage's time (s), the
 stage a failing build stopped at and why, and the wrist's offset + trim +
 remesh sum (the speed target: 5 s; every scan's whole build: 90 s, on the
-2-core machine, idle). ``hand_forearm_handmold.stl`` runs with
-``scale_mm_per_unit=0.1`` (it has no unit).
+2-core machine, idle: the load average at the start is printed). ``hand_forearm_handmold.stl``
+runs with ``scale_mm_per_unit=0.1`` (it has no unit); ``transhumeral_positive_sts.stl`` (a
+socket shell) stops at load by design.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from pathlib import Path
@@ -54,6 +56,9 @@ def run(path: Path, stages, runs: int) -> None:
         print(f"{'':<32} stopped in {failed[:300]}")
     elif state.lattice is not None:
         print(f"{'':<32} {measure(state.lattice).summary()}")
+    if "total" in med and not failed and len(stages) == len(STAGES):
+        print(f"{'':<32} whole build {med['total']:.1f} s (target 90 s): "
+              f"{'met' if med['total'] <= 90 else 'over'}")
     if path.name == "wrist_scan.obj":
         otr = sum(med.get(n, 0.0) for n in ("offset", "trim", "remesh"))
         print(f"{'':<32} offset + trim + remesh {otr:.2f} s (target 5 s)")
@@ -67,7 +72,8 @@ def main() -> None:
     args = ap.parse_args()
     stages = DRAFT_STAGES if args.stages == "draft" else STAGES
     scans = args.scans or sorted((DATA / "scans").glob("*")) + [DATA / "wrist_scan.obj"]
-    print(f"median of {args.runs} runs, seconds per stage")
+    print(f"median of {args.runs} runs, seconds per stage; load average {os.getloadavg()[0]:.2f} "
+          f"on {os.cpu_count()} cores at the start")
     for path in scans:
         if path.is_file():
             run(path, stages, args.runs)

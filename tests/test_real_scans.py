@@ -1,17 +1,20 @@
 """The development set of real limb scans (../shared/data/scans/, see its README).
 
-Every scan but the unitless hand model goes through the front end (load ..
+Every scan but the unitless hand model and the socket goes through the front end (load ..
 optimize) with the default parameters: a closed, clean offset and a lattice
 with no closed hole; two of them (the ones the parts tests build too, through
 ``cached_build``) are built whole: each part one valid solid. The hand model is
 refused under ``units=auto`` (with the size each unit would give) and goes
-through with ``scale_mm_per_unit=0.1``. Skipped when ../shared is absent; the builds are slow.
+through with ``scale_mm_per_unit=0.1``; the socket (a thin shell scanned inside and
+out) is refused. A scan moved 1e6 mm away gives the same
+lattice. Skipped when ../shared is absent; the builds are slow.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import trimesh
 
@@ -21,8 +24,9 @@ SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SCANS = SHARED_DATA / "scans"
 HANDMOLD = SCANS / "hand_forearm_handmold.stl"
 DEV_SCANS = ["foot_ankle_kiri_1.stl", "foot_ankle_scandiff.stl", "forearm_hand_fabcare.obj",
-             "forearm_segment_meshtbd.stl", "lowerleg_foot_kiri_2.stl", "transhumeral_positive_sts.stl",
-             "transradial_stump_npulse.stl"]
+             "forearm_segment_meshtbd.stl", "lowerleg_foot_kiri_2.stl", "transradial_stump_npulse.stl"]
+# A socket (two walls 2.5 mm apart, open along one side), not a limb: refused at load.
+SOCKET = SCANS / "transhumeral_positive_sts.stl"
 
 
 def _need(path):
@@ -48,6 +52,14 @@ def test_handmold_units_error_from_the_command_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"splintcad: error: {HANDMOLD}: size fits no unit") and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_socket_shell_is_refused():
+    from splintcad.mesh.scan import load_scan
+
+    with pytest.raises(InputError, match=r"thin shell: .*\(2\.\d mm thick on average.*cast or socket") as err:
+        load_scan(_need(SOCKET))
+    assert str(SOCKET) in str(err.value)
 
 
 def _front_end(path: Path, **design):
@@ -122,3 +134,21 @@ def test_dev_scan_builds_a_splint(cached_build, name):
     for part in parts:
         assert len(part.solids()) == 1 and part.is_valid, part.label
     assert result.report["stages"]["optimize"]["after"]["closed_holes"] == 0
+
+
+@pytest.mark.slow
+def test_a_scan_moved_far_away_gives_the_same_lattice(tmp_path):
+    """1e6 mm (1 km) from the origin: the frame of work is the same (mesh.scan.snap_frame), so is
+    the lattice, moved back."""
+    path = _need(SCANS / "forearm_hand_fabcare.obj")  # metres
+    mesh = trimesh.load(path, force="mesh", process=False)
+    moved = tmp_path / "moved.obj"  # all 17 digits: STL and trimesh's PLY hold float32
+    with open(moved, "w") as f:
+        np.savetxt(f, np.asarray(mesh.vertices, float) + [1000.0, -1000.0, 1000.0], fmt="v %.17g %.17g %.17g")
+        np.savetxt(f, np.asarray(mesh.faces) + 1, fmt="f %d %d %d")
+    plain = _front_end(path)
+    far = _front_end(moved)
+    assert plain.repair.origin_mm == (0.0, 0.0, 0.0) and far.repair.origin_mm == (1e6, -1e6, 1e6)
+    np.testing.assert_array_equal(plain.lattice.faces, far.lattice.faces)
+    size = np.ptp(plain.lattice.vertices, axis=0).max()
+    assert np.abs(far.lattice.vertices - plain.lattice.vertices).max() <= 1e-6 * size

@@ -59,7 +59,7 @@ def test_units_given_explicitly_override_inference(tmp_path, skin):
     skin.export(path)
     mesh, rep = load_scan(path, units="cm")
     assert rep.units == "cm" and not rep.units_inferred
-    assert np.ptp(mesh.vertices, axis=0).max() == pytest.approx(10 * np.ptp(skin.vertices, axis=0).max())
+    assert np.ptp(mesh.vertices, axis=0).max() == pytest.approx(10 * np.ptp(skin.vertices, axis=0).max(), rel=1e-5)
 
 
 def test_size_that_fits_no_unit_lists_each_units_size(skin):
@@ -81,16 +81,17 @@ def test_infer_units_needs_a_limb_shape():
             prepare_scan(cube, units)
 
 
-def test_centred_frame(skin):
+def test_far_scans_are_moved_to_the_same_frame_of_work(skin):
     shift = np.array([1e6, -2e6, 3e6])
     moved = skin.copy()
     moved.apply_translation(shift)
-    mesh, rep = prepare_scan(moved)  # far from its origin: centred
-    centre = 0.5 * (moved.bounds[0] + moved.bounds[1])
-    assert np.allclose(rep.origin_mm, centre) and np.allclose(0.5 * (mesh.bounds[0] + mesh.bounds[1]), 0, atol=1e-6)
+    mesh, rep = prepare_scan(moved)  # far from its origin: moved back by a multiple of 1000 mm
+    assert rep.origin_mm == (1e6, -2e6, 3e6)
     plain, plain_rep = prepare_scan(skin)
     assert plain_rep.origin_mm == (0.0, 0.0, 0.0)  # near the origin: used in place
-    assert np.allclose(mesh.vertices + rep.origin_mm - shift, plain.vertices, atol=1e-6)
+    np.testing.assert_array_equal(mesh.vertices, plain.vertices)  # bit for bit
+    np.testing.assert_array_equal(mesh.faces, plain.faces)
+    assert np.abs(plain.vertices - skin.vertices).max() < 1e-3  # rounded to about 1 um
 
 
 def test_limb_chosen_by_shape_not_size(skin):
@@ -184,3 +185,13 @@ def test_bad_files_name_the_file(tmp_path):
         with pytest.raises(InputError) as err:
             load_scan(path)
         assert str(path) in str(err.value) and problem in str(err.value)
+
+
+def test_a_thin_shell_is_refused_a_solid_is_not():
+    """A tube with 2.5 mm walls (a cast or socket scanned inside and out) encloses too little."""
+    shell = trimesh.creation.annulus(r_min=27.5, r_max=30.0, height=200.0, sections=64)
+    with pytest.raises(InputError, match=r"thin shell.*\(2\.\d mm thick on average") as err:
+        prepare_scan(shell, source="socket.stl")
+    assert "socket.stl" in str(err.value)
+    mesh, rep = prepare_scan(trimesh.creation.cylinder(radius=30.0, height=200.0, sections=64))
+    assert rep.units == "mm" and rep.watertight

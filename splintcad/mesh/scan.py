@@ -26,17 +26,22 @@ Real scans come with every defect a triangle soup can have. In this order:
    choice. Every other piece (debris, plates, loose text) is dropped.
 5. Winding made coherent, oriented outward, holes up to ``SMALL_HOLE_PERIMETER_MM``
    around filled; larger holes are the scan's open cuts (rims), which
-   the offset stage caps.
+   the offset stage caps. A piece that encloses too little volume for its area
+   (``MIN_MEAN_THICKNESS_MM``) is a thin shell, a cast or socket scanned inside
+   and out, and is refused: its inner wall would be splinted too.
 6. Scans above ``DENSE_FACES`` triangles are decimated to that many (quadric
    edge collapse, rims kept), so later stages' time follows the limb's size,
    not the scanner's resolution.
 
-The mesh returned is in mm. A scan whose bounding-box centre lies more than
-``CENTRE_BEYOND_MM`` from its file's origin is translated so that the centre is
-at the origin (``ScanRepair.origin_mm`` is where it was): the stages then work
-near the origin, where coordinates keep their precision and the B-rep its
-tolerances, and the pipeline moves its outputs back. Nearer scans are used in
-place (``origin_mm`` is zero), where precision is already ample.
+The mesh returned is in mm, in a frame of work near the origin. Before any
+repair the scan is moved by its bounding-box centre rounded to a power of ten
+at least twice its size (:func:`snap_frame`; ``ScanRepair.origin_mm`` is that
+move in mm) and its coordinates are rounded to 2**-20 of that power of ten
+(about 1 um on a limb in mm): a scan near its file's origin stays in place, and
+the same scan moved by a multiple of that power of ten (1 km, say) gets
+bit-identical coordinates of work, so every later stage gives it the same
+lattice, in the same time; the B-rep keeps its tolerances near the origin. The
+pipeline moves its outputs back.
 """
 
 from __future__ import annotations
@@ -68,7 +73,10 @@ MIN_PIECE_AREA = 0.01  # pieces below this fraction of the total area are debris
 # Holes up to this perimeter (about 10 mm across) are filled; larger ones are open cuts.
 SMALL_HOLE_PERIMETER_MM = 30.0
 DENSE_FACES = 200_000
-CENTRE_BEYOND_MM = 1000.0
+# Twice the enclosed volume over the area: about the radius of a tube-shaped limb (dev scans 22-69 mm);
+# a thin-walled cast or socket scanned inside and out encloses only its wall (2.3 mm on the dev set).
+MIN_MEAN_THICKNESS_MM = 8.0
+FRAME_QUANTUM = 2.0**-20  # coordinates of work are rounded to this fraction of the frame's step
 
 
 @dataclass(frozen=True)
@@ -176,6 +184,26 @@ def infer_units(shapes: list[PieceShape]) -> str:
                          f"pass --scale MM_PER_UNIT (or --units)")
     raise ValueError(f"units are ambiguous: {' and '.join(metric)} both give a plausible limb ({sizes}); "
                      f"pass --units {metric[0]} or --units {metric[1]} (or --scale MM_PER_UNIT)")
+
+
+def snap_frame(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """``mesh`` moved near the origin with its coordinates rounded, and the move (file units).
+
+    The move is the bounding-box centre rounded to a multiple of ``step``, the
+    power of ten at least twice the largest extent, so a scan within half a step
+    of its origin is not moved; coordinates are then rounded to
+    ``FRAME_QUANTUM * step``. Both are exact in floating point for a scan and
+    that scan moved by a multiple of ``step``, which is what makes the frame of
+    work independent of where the scan lies.
+    """
+    v = np.asarray(mesh.vertices, float)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    extent = float(np.max(hi - lo))
+    step = 10.0 ** np.ceil(np.log10(2.0 * extent)) if extent > 0 else 1.0
+    shift = np.round(0.5 * (lo + hi) / step) * step
+    quantum = FRAME_QUANTUM * step
+    snapped = np.round((v - shift) / quantum) * quantum
+    return trimesh.Trimesh(snapped, np.asarray(mesh.faces), process=False), shift
 
 
 def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
@@ -402,6 +430,7 @@ def prepare_scan(mesh: trimesh.Trimesh, units: str = "auto", source: str | os.Pa
         raise ValueError(f"units must be auto, {', '.join(UNIT_SCALE)}, got {units!r}")
     if scale_mm_per_unit is not None and not scale_mm_per_unit > 0:
         raise ValueError(f"scale_mm_per_unit must be > 0, got {scale_mm_per_unit}")
+    mesh, shift = snap_frame(mesh)
     cleaned, done = clean(mesh)
     if len(cleaned.faces) == 0:
         raise InputError(source, "no triangles left after removing degenerate and duplicate faces")
@@ -442,18 +471,20 @@ def prepare_scan(mesh: trimesh.Trimesh, units: str = "auto", source: str | os.Pa
     if scale != 1.0:
         limb.apply_scale(scale)
     limb, oriented = _orient_and_fill(limb)
+    enclosed = limb.volume if limb.is_watertight else fan_caps(limb)[0].volume
+    thickness = 2.0 * enclosed / limb.area
+    if thickness < MIN_MEAN_THICKNESS_MM:
+        raise InputError(source, f"the limb piece is a thin shell: it encloses {enclosed / 1000:.0f} cm3 with "
+                                 f"{limb.area / 100:.0f} cm2 of surface ({thickness:.1f} mm thick on average, a limb "
+                                 f"is {MIN_MEAN_THICKNESS_MM:g} mm or more), like a cast or socket scanned inside "
+                                 f"and out: give the scan of the limb itself (or of the shell's outside only)")
     limb, decimated_from = _decimate(limb)
     if len(limb.faces) < 100:
         raise InputError(source, f"only {len(limb.faces)} triangles after repair: not a scan")
-    centre = 0.5 * (limb.bounds[0] + limb.bounds[1])
-    if np.linalg.norm(centre) > CENTRE_BEYOND_MM:
-        limb.apply_translation(-centre)
-    else:
-        centre = np.zeros(3)
     if inferred:
         s = shapes[main]
         sizes = {u: [round(k * s.extent[0], 1), round(k * s.extent[1], 1)] for u, k in UNIT_SCALE.items()}
     return limb, ScanRepair(units=units, units_inferred=inferred, scale_to_mm=scale, **done, **oriented,
                             decimated_from_faces=decimated_from, watertight=bool(limb.is_watertight),
                             limb_extent_mm=tuple(round(scale * e, 3) for e in shapes[main].extent),
-                            origin_mm=tuple(float(c) for c in centre), unit_sizes_mm=sizes)
+                            origin_mm=tuple(float(c) for c in scale * shift), unit_sizes_mm=sizes)
