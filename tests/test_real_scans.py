@@ -62,15 +62,36 @@ def test_a_socket_shell_is_refused():
     assert str(SOCKET) in str(err.value)
 
 
+# Stages of other issues: a build stopping there skips (naming it) rather than fails here.
+OTHER_STAGES = ("splintcad/mesh/landmarks.py", "splintcad/mesh/trim.py", "splintcad/parts/", "splintcad/brep/",
+                "splintcad/export.py", "splintcad/lattice/rim.py", "splintcad/analysis/")
+
+
+def _skip_if_other_stage(exc: Exception, source) -> None:
+    import traceback
+
+    where = "".join(traceback.format_tb(exc.__traceback__))
+    for stage in OTHER_STAGES:
+        if stage in where:
+            pytest.skip(f"{Path(str(source)).name}: the build stops in {stage}: {exc}")
+
+
 def _front_end(path: Path, **design):
-    """A scan through the stages of issue 14's front end (load .. optimize), once per session."""
+    """A scan through the stages of issue 14's front end (load .. optimize), once per session.
+
+    The region stage (landmarks, trim plan: issue 15) runs in between; its refusal skips."""
+    from splintcad.errors import SplintError
     from splintcad.params import DesignParams
     from splintcad.pipeline import DRAFT_STAGES, BuildState, run_stages, stage_optimize
 
     key = (str(path), tuple(sorted(design.items())))
     if key not in _FRONT_END:
-        state, _ = run_stages(BuildState(str(_need(path)), DesignParams(**design)),
-                              DRAFT_STAGES + [("optimize", stage_optimize)], progress=None)
+        try:
+            state, _ = run_stages(BuildState(str(_need(path)), DesignParams(**design)),
+                                  DRAFT_STAGES + [("optimize", stage_optimize)], progress=None)
+        except SplintError as exc:
+            _skip_if_other_stage(exc, path)
+            raise
         _FRONT_END[key] = state
     return _FRONT_END[key]
 
@@ -107,20 +128,14 @@ def test_handmold_front_end_with_a_scale():
 
 
 def _built(cached_build, source):
-    """The cached full build; a failure in a stage after the front end (rim, clearance, solid, parts:
-    other issues' stages) skips naming it, one in the front end fails."""
-    import traceback
-
+    """The cached full build; a failure in another issue's stage (region, rim, solid, parts) skips
+    naming it, one in the front end fails."""
     from splintcad.errors import SplintError
 
     try:
         return cached_build(source)
     except SplintError as exc:
-        where = "".join(traceback.format_tb(exc.__traceback__))
-        for stage in ("splintcad/parts/", "splintcad/brep/", "splintcad/export.py", "splintcad/lattice/rim.py",
-                      "splintcad/analysis/"):
-            if stage in where:
-                pytest.skip(f"{Path(str(source)).name}: the build stops in {stage}: {exc}")
+        _skip_if_other_stage(exc, source)
         raise
 
 

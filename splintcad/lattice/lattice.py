@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
+import igl
 import numpy as np
 import trimesh
 
@@ -33,9 +34,13 @@ class Surface:
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Unsigned distance in mm from each point to the surface."""
-        _, dist, _ = trimesh.proximity.closest_point(self.mesh, np.asarray(points, float))
-        return dist
+        """Unsigned distance in mm from each point to the surface (libigl's AABB tree: exact)."""
+        points = np.asarray(points, float).reshape(-1, 3)
+        if len(points) == 0:
+            return np.zeros(0)
+        sq, _, _ = igl.point_mesh_squared_distance(points, np.asarray(self.vertices, float),
+                                                   np.asarray(self.faces, np.int64))
+        return np.sqrt(sq)
 
 
 @dataclass(frozen=True, eq=False)

@@ -56,7 +56,7 @@ from .scan import boundary_components, fan_caps
 
 MEASURE_SAMPLES = 20_000
 #: Grid points of the distance field at most (about 40 bytes each at the peak).
-MAX_FIELD_CELLS = 30_000_000
+MAX_FIELD_CELLS = 12_000_000
 #: Coarsest cell, as a fraction of the offset, before a scan is refused.
 MAX_CELL_FRACTION = 1.0
 # Marching-cubes corner order (libigl, as VTK): (x, y, z) offsets of a cell's 8 corners.
@@ -296,7 +296,7 @@ def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: floa
                         self_intersecting_faces=self_intersecting)
 
 
-def _unfold(ms: pymeshlab.MeshSet, rounds: int = 3) -> int:
+def _unfold(ms: pymeshlab.MeshSet, rounds: int = 10) -> int:
     """Smooth away marching-cubes folds: a few pairs of cell-sized triangles
     folded onto each other where the iso-surface grazes a voxel. Two Laplacian
     steps on the folded faces and their neighbours untangle them and move
