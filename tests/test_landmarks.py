@@ -115,6 +115,8 @@ def test_synthetic_leg_landmarks_within_5_mm(leg):
         assert np.linalg.norm(lm[name].position - g.truth[name]) < TOLERANCE_MM, (name, lm.summary())
         assert 0.3 <= lm[name].confidence <= 0.8
     assert lm["distal_end"].t_mm == 0 and lm["heel"].t_mm < lm["ankle"].t_mm
+    # Its toe balls do not branch off as digits: the foot is told by shape alone, which is worth less.
+    assert any(n.startswith("no toes seen") for n in lm.notes) and lm["ankle"].confidence <= 0.5
     if "knee" in g.truth:
         assert np.linalg.norm(lm["knee"].position - g.truth["knee"]) < 2 * TOLERANCE_MM  # where two lines meet
     else:

@@ -32,8 +32,10 @@ profile of the main branch:
   leg's section, walking down from its narrowest, flares into heel and
   instep), ``heel`` (its back), ``toe_tip`` and ``knee`` (where the leg's
   centre line breaks into two straight lines, ``KNEE_MIN_MM`` or more above
-  the ankle). Without such a leg, toes seen at the distal end still name the
-  bend an ``ankle``, with a low confidence.
+  the ankle). Without toes seen (digits branching off the distal end) these
+  are worth at most ``SHAPE_ONLY_CONFIDENCE``: a flexed elbow without a hand
+  has the same shape. Without such a leg, toes seen at the distal end still
+  name the bend an ``ankle``, with a low confidence.
 
 Every landmark carries a position (mm, scan frame), its axial position ``t_mm``
 from the distal end, a direction where one applies, a confidence in [0, 1]
@@ -74,6 +76,7 @@ FOOT_MIN_ALIGN = 0.6  # the foot's dominant skin normal (sole, instep) lies with
 SIDE_MIN_AREA = 0.08  # each side of a bend holds at least this share of the skin (else it is an end cap)
 LEG_WINDOW_MM = 150.0  # the leg's own axis is fitted to its skin within this of the bend
 TUBE_NORMAL_COS = 0.5  # skin whose normal is within 60 degrees of a tube's axis is no wall of it (caps, heel)
+SHAPE_ONLY_CONFIDENCE = 0.5  # an ankle found without toes seen (by the foot's shape alone) is worth at most this
 ANKLE_FLARE = 1.3  # below the malleoli the leg's section grows past this x its narrowest (heel and instep)
 ANKLE_SEARCH_MM = (40.0, 220.0)  # the narrowest leg section lies this far above the sole
 KNEE_MIN_MM = 200.0  # a knee lies at least this far above the ankle (tibia 350-450 mm)
@@ -257,9 +260,10 @@ def find_landmarks(mesh: trimesh.Trimesh, axis: LimbAxis) -> Landmarks:
     toes = False
     if thumb is None:
         leg = _leg_axis(mesh, axis, _bends(s, main, axis, every=True))
-        if leg is not None:
-            return _lower_limb(mesh, *leg, notes)
         fingers = _finger_split(s)
+        if leg is not None:
+            toes = fingers is not None and s.t[fingers[0]] < axis.t_distal + 0.35 * axis.length_mm
+            return _lower_limb(mesh, *leg, notes, toes)
         if fingers is not None and s.t[fingers[0]] < axis.t_distal + 0.35 * axis.length_mm:
             toes = True
             limb = "lower"
@@ -679,9 +683,13 @@ def _leg_axis(mesh: trimesh.Trimesh, axis: LimbAxis, bends) -> tuple[LimbAxis, d
     return leg_axis, facts
 
 
-def _lower_limb(mesh: trimesh.Trimesh, axis: LimbAxis, facts: dict, notes: list[str]) -> Landmarks:
+def _lower_limb(mesh: trimesh.Trimesh, axis: LimbAxis, facts: dict, notes: list[str], toes: bool) -> Landmarks:
     """Landmarks of a leg on a foot, along the leg's own ``axis`` (t from the sole): the ankle
-    (malleoli level), heel, toe tip and the knee if the scan reaches it."""
+    (malleoli level), heel, toe tip and the knee if the scan reaches it.
+
+    Without ``toes`` seen (digits branching off the distal end) the foot is told by
+    its shape alone, which a flexed elbow without a hand can share: the ankle's
+    confidence is then at most ``SHAPE_ONLY_CONFIDENCE``."""
     v = np.asarray(mesh.vertices, float)
     tuv = axis.coordinates(v)
     t0 = axis.t_distal
@@ -709,6 +717,9 @@ def _lower_limb(mesh: trimesh.Trimesh, axis: LimbAxis, facts: dict, notes: list[
     t_ankle = float(prof.t[k])
     sharp = float(np.clip((per[k] - per[narrow]) / per[narrow], 0.0, 1.0))
     conf = float(np.clip(0.35 + 0.5 * facts["alignment"] * sharp + 0.15 * (facts["bend_deg"] > 60), 0.3, 0.8))
+    if not toes:
+        conf = min(conf, SHAPE_ONLY_CONFIDENCE)
+        notes.append("no toes seen: the foot is told by its shape alone (a flexed elbow without a hand looks alike)")
     above = ok & (prof.t > t_ankle + 10.0) & (prof.t < t_ankle + 40.0)
     centre = prof.centre[above].mean(axis=0) if above.any() else axis.point(t_ankle)
     centre = centre + (t_ankle - (centre - axis.origin) @ axis.direction) * axis.direction
@@ -719,11 +730,12 @@ def _lower_limb(mesh: trimesh.Trimesh, axis: LimbAxis, facts: dict, notes: list[
     foot = tuv[:, 0] < t_ankle
     if foot.any():
         i = np.flatnonzero(foot)[np.argmin(tuv[foot, 1])]
-        items["heel"] = Landmark("heel", v[i], float(tuv[i, 0] - t0), 0.6,
+        cap = 1.0 if toes else SHAPE_ONLY_CONFIDENCE
+        items["heel"] = Landmark("heel", v[i], float(tuv[i, 0] - t0), min(0.6, cap),
                                  "the heel's back: the skin point below the ankle furthest behind the leg, away "
                                  "from the toes", -axis.u)
         j = np.flatnonzero(foot)[np.argmax(tuv[foot, 1])]
-        items["toe_tip"] = Landmark("toe_tip", v[j], float(tuv[j, 0] - t0), 0.7,
+        items["toe_tip"] = Landmark("toe_tip", v[j], float(tuv[j, 0] - t0), min(0.7, cap),
                                     "the skin point below the ankle furthest forwards (the foot's direction)", axis.u)
     knee = _knee(prof.t[ok], axis.coordinates(prof.centre[ok]), t_ankle)
     if knee is not None:
