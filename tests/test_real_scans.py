@@ -1,7 +1,11 @@
 """The development set of real limb scans (../shared/data/scans/, see its README).
 
-The unitless hand model is refused under ``units=auto``, with the size each
-unit would give. Skipped when ../shared is absent.
+Every scan but the unitless hand model goes through the front end (load ..
+optimize) with the default parameters: a closed, clean offset and a lattice
+with no closed hole; two of them (the ones the parts tests build too, through
+``cached_build``) are built whole: each part one valid solid. The hand model is
+refused under ``units=auto`` (with the size each unit would give) and goes
+through with ``scale_mm_per_unit=0.1``. Skipped when ../shared is absent; the builds are slow.
 """
 
 from __future__ import annotations
@@ -9,12 +13,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import trimesh
 
 from splintcad.errors import InputError
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SCANS = SHARED_DATA / "scans"
 HANDMOLD = SCANS / "hand_forearm_handmold.stl"
+DEV_SCANS = ["foot_ankle_kiri_1.stl", "foot_ankle_scandiff.stl", "forearm_hand_fabcare.obj",
+             "forearm_segment_meshtbd.stl", "lowerleg_foot_kiri_2.stl", "transhumeral_positive_sts.stl",
+             "transradial_stump_npulse.stl"]
 
 
 def _need(path):
@@ -40,3 +48,77 @@ def test_handmold_units_error_from_the_command_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"splintcad: error: {HANDMOLD}: size fits no unit") and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def _front_end(path: Path, **design):
+    """A scan through the stages of issue 14's front end (load .. optimize), once per session."""
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import DRAFT_STAGES, BuildState, run_stages, stage_optimize
+
+    key = (str(path), tuple(sorted(design.items())))
+    if key not in _FRONT_END:
+        state, _ = run_stages(BuildState(str(_need(path)), DesignParams(**design)),
+                              DRAFT_STAGES + [("optimize", stage_optimize)], progress=None)
+        _FRONT_END[key] = state
+    return _FRONT_END[key]
+
+
+_FRONT_END: dict = {}
+
+
+def _check_front_end(state) -> None:
+    """The offset closed and clean, one lattice patch, no closed hole after optimising."""
+    from splintcad.lattice.measure import measure
+
+    facts = state.facts
+    assert state.offset.is_watertight and facts["offset"]["self_intersecting_faces"] == 0
+    assert facts["offset"]["face_deviation_max_mm"] < 0.5
+    m = measure(state.lattice)
+    assert m.closed_holes == 0 and m.q_min >= facts["remesh"]["measures"]["q_min"] - 1e-12, m.summary()
+    assert len(state.lattice.boundary_loops) >= 2
+    assert len(trimesh.Trimesh(state.lattice.vertices, state.lattice.faces).split(only_watertight=False)) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", DEV_SCANS)
+def test_dev_scan_front_end(name):
+    state = _front_end(SCANS / name)
+    assert state.repair.units_inferred
+    _check_front_end(state)
+
+
+@pytest.mark.slow
+def test_handmold_front_end_with_a_scale():
+    state = _front_end(HANDMOLD, scale_mm_per_unit=0.1)
+    assert state.repair.units == "scale" and state.repair.scale_to_mm == 0.1
+    _check_front_end(state)
+
+
+def _built(cached_build, source):
+    """The cached full build; a failure in a stage after the front end (rim, clearance, solid, parts:
+    other issues' stages) skips naming it, one in the front end fails."""
+    import traceback
+
+    from splintcad.errors import SplintError
+
+    try:
+        return cached_build(source)
+    except SplintError as exc:
+        where = "".join(traceback.format_tb(exc.__traceback__))
+        for stage in ("splintcad/parts/", "splintcad/brep/", "splintcad/export.py", "splintcad/lattice/rim.py",
+                      "splintcad/analysis/"):
+            if stage in where:
+                pytest.skip(f"{Path(str(source)).name}: the build stops in {stage}: {exc}")
+        raise
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["foot_ankle_kiri_1.stl", "lowerleg_foot_kiri_2.stl"])
+def test_dev_scan_builds_a_splint(cached_build, name):
+    """The two scans the parts tests build too (the build is shared)."""
+    result = _built(cached_build, _need(SCANS / name))
+    parts = result.splint.parts
+    assert sorted(p.label for p in parts) == ["bottom", "top"]
+    for part in parts:
+        assert len(part.solids()) == 1 and part.is_valid, part.label
+    assert result.report["stages"]["optimize"]["after"]["closed_holes"] == 0

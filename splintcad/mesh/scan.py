@@ -3,8 +3,9 @@
 Real scans come with every defect a triangle soup can have. In this order:
 
 1. MeshLab's cleaning filters: duplicate vertices merged, duplicate and
-   zero-area faces removed, non-manifold edges split apart (removing faces
-   where splitting does not mend them), non-manifold vertices split. Each filter's
+   zero-area faces removed, non-manifold edges split apart
+   (:func:`split_non_manifold_edges`; faces removed where splitting does not
+   mend them), non-manifold vertices split. Each filter's
    effect is counted (:class:`ScanRepair`).
 2. The connected pieces are measured by shape: extents along their principal
    axes (length >= width >= thickness). A body segment is elongated (length >=
@@ -13,10 +14,12 @@ Real scans come with every defect a triangle soup can have. In this order:
    ``MAX_BOX_FILL`` of its extent box, so a cube is not one), and in mm its
    length and width lie in ``LIMB_LENGTH_MM`` and ``LIMB_WIDTH_MM``.
 3. Units: ``auto`` tries mm, cm, m and inches on the limb-shaped pieces and
-   takes the one unit in which one of them is the size of a body segment;
-   none or several plausible units is an error listing the size each unit
-   gives (cm and inches, 2.54x apart, are often both plausible: then the file
-   needs ``units`` or ``scale_mm_per_unit``).
+   takes the one unit in which one of them is the size of a body segment.
+   When inches and one metric unit both fit (cm and inches, 2.54x apart, often
+   do), the metric unit is taken: scanners and their software write mm, cm or
+   m, so an inch file is the rare one and needs ``units="in"``. No plausible
+   unit, or two metric ones (mm and cm both fit a limb 80-120 units long), is
+   an error listing the size each unit gives.
 4. The limb is the largest limb-like piece (shape, and size under ``auto``; given
    units are trusted for size); a second limb-like piece of at
    least ``SECOND_LIMB_AREA`` of its area is an error rather than a silent
@@ -50,6 +53,7 @@ from ..errors import InputError
 
 SCAN_SUFFIXES = (".stl", ".obj", ".ply")
 UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+METRIC_UNITS = ("mm", "cm", "m")  # preferred under auto when inches fit too
 # A body segment worth a splint: a hand with forearm is ~80 mm wide and ~300 mm
 # long, a whole leg ~1,000 mm long; a finger is too small for this lattice.
 LIMB_LENGTH_MM = (80.0, 1200.0)
@@ -147,7 +151,8 @@ def piece_shape(mesh: trimesh.Trimesh) -> PieceShape:
 def infer_units(shapes: list[PieceShape]) -> str:
     """The one unit in which a limb-shaped piece is the size of a body segment.
 
-    Raises ValueError naming the size each unit gives when none or several fit.
+    Metric is preferred when inches fit too (see the module docstring). Raises
+    ValueError naming the size each unit gives when none or two metric units fit.
     """
     limbs = [s for s in shapes if s.limb_shaped]
     if not limbs:
@@ -156,8 +161,11 @@ def infer_units(shapes: list[PieceShape]) -> str:
                          f"({' x '.join(f'{e:.4g}' for e in biggest.extent)} in file units) is no "
                          f"body segment, {biggest.why_not()}")
     fits = [u for u, scale in UNIT_SCALE.items() if any(s.plausible(scale) for s in limbs)]
+    metric = [u for u in fits if u in METRIC_UNITS]
     if len(fits) == 1:
         return fits[0]
+    if len(fits) > 1 and len(metric) == 1:
+        return metric[0]  # cm and inches both fit (2.54x apart): scanners write metric units
     main = max(limbs, key=lambda s: s.area)
     sizes = ", ".join(f"{u}: {scale * main.extent[0]:.4g} x {scale * main.extent[1]:.4g} mm"
                       for u, scale in UNIT_SCALE.items())
@@ -166,8 +174,8 @@ def infer_units(shapes: list[PieceShape]) -> str:
     if not fits:
         raise ValueError(f"size fits no unit: the limb would be {sizes} (length x width); {rng}; "
                          f"pass --scale MM_PER_UNIT (or --units)")
-    raise ValueError(f"units are ambiguous: {' and '.join(fits)} both give a plausible limb ({sizes}); "
-                     f"pass --units {fits[0]} or --units {fits[1]} (or --scale MM_PER_UNIT)")
+    raise ValueError(f"units are ambiguous: {' and '.join(metric)} both give a plausible limb ({sizes}); "
+                     f"pass --units {metric[0]} or --units {metric[1]} (or --scale MM_PER_UNIT)")
 
 
 def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
@@ -201,6 +209,22 @@ def _trimesh(ms: pymeshlab.MeshSet) -> trimesh.Trimesh:
     return trimesh.Trimesh(out.vertex_matrix(), out.face_matrix(), process=False)
 
 
+def split_non_manifold_edges(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``mesh`` cut apart along its non-manifold edges (edges of three or more faces).
+
+    The pieces connected through edges of exactly two faces (trimesh's face
+    adjacency) get their own copies of the vertices they share with other
+    pieces, so a flap, disc or shell meeting the limb at an edge or a vertex
+    becomes a separate piece with all its faces (MeshLab's "Split Vertices"
+    does the same, but grows the vertex count without bound on scans with
+    thousands of such edges: 19 k -> 22 M vertices on a foot scan).
+    """
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    corners = np.column_stack([np.repeat(labels, 3), np.asarray(mesh.faces).ravel()])
+    unique, inverse = np.unique(corners, axis=0, return_inverse=True)
+    return trimesh.Trimesh(np.asarray(mesh.vertices)[unique[:, 1]], inverse.reshape(-1, 3), process=False)
+
+
 def clean(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict]:
     """MeshLab's cleaning filters, in order, each counted; the result is 2-manifold."""
     ms = _meshset(mesh)
@@ -221,19 +245,30 @@ def clean(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict]:
     done["removed_degenerate_faces"] = f0 - counts()[1]
     ms.meshing_remove_unreferenced_vertices()
     # Split first: it separates flaps, discs and loose shells meeting the limb at
-    # an edge and keeps their faces; edges it leaves non-manifold lose faces.
+    # an edge and keeps their faces; edges it leaves non-manifold (three faces of
+    # one piece) lose faces.
     done["non_manifold_edges"] = int(ms.get_topological_measures()["non_two_manifold_edges"])
     if done["non_manifold_edges"]:
-        ms.meshing_repair_non_manifold_edges(method="Split Vertices")
+        ms = _meshset(split_non_manifold_edges(_trimesh(ms)))
     f0 = counts()[1]
     ms.meshing_repair_non_manifold_edges(method="Remove Faces")
     done["non_manifold_edge_faces_removed"] = f0 - counts()[1]
     ms.meshing_remove_unreferenced_vertices()
-    v0 = counts()[0]
-    ms.meshing_repair_non_manifold_vertices()
-    done["non_manifold_vertices_split"] = counts()[0] - v0
-    ms.meshing_remove_unreferenced_vertices()
+    done["non_manifold_vertices_split"] = _split_non_manifold_vertices(ms)
     return _trimesh(ms), done
+
+
+def _split_non_manifold_vertices(ms: pymeshlab.MeshSet, rounds: int = 12) -> int:
+    """MeshLab's non-manifold vertex split, repeated until none is left (one pass
+    mends only some where fans of one piece meet: 141 -> 51 -> 32 ... on a foot
+    scan); returns the vertices added."""
+    v0 = ms.current_mesh().vertex_number()
+    for _ in range(rounds):
+        if ms.get_topological_measures()["non_two_manifold_vertices"] == 0:
+            break
+        ms.meshing_repair_non_manifold_vertices()
+    ms.meshing_remove_unreferenced_vertices()
+    return ms.current_mesh().vertex_number() - v0
 
 
 def _pieces(mesh: trimesh.Trimesh) -> tuple[list[trimesh.Trimesh], int]:
@@ -313,6 +348,10 @@ def _orient_and_fill(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict]:
             ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
             ms.meshing_close_holes(maxholesize=len(boundary) + 1, selected=True,
                                    newfaceselected=False, selfintersection=False)
+            # Filling next to a pinched vertex can leave a non-manifold edge or vertex.
+            if ms.get_topological_measures()["non_two_manifold_edges"]:
+                ms.meshing_repair_non_manifold_edges(method="Remove Faces")
+            _split_non_manifold_vertices(ms)
             candidate = _trimesh(ms)
             filled = len(perimeters) - len(_boundary_loops(candidate))
             out = candidate
