@@ -73,9 +73,8 @@ def rim_band(lattice: Lattice, rim_radius_mm: float, node_radius_factor: float,
             far = dist > PROJECT_TOL_MM
             trial = v.copy()
             trial[idx[far]] = target[far]
-            ok = _same_orientation(lattice.vertices, trial, lattice.faces)
-            v = np.where(ok[:, None], trial, v)
-            moved = dist[far & ok[idx]]
+            v = _accept(lattice.vertices, trial, lattice.faces, r)
+            moved = dist[far & (v[idx] == trial[idx]).all(axis=1)]
             v, respaced = _respace(lattice, v, lattice.surface)
     lift = max(rim_radius_mm - r, 0.0)
     if lift > 0 and rim_node.any():
@@ -187,8 +186,7 @@ def _respace(lattice: Lattice, v: np.ndarray, surface: Surface) -> tuple[np.ndar
         frac = (new - cum[j]) / np.maximum(cum[j + 1] - cum[j], 1e-12)
         trial = out.copy()
         trial[loop] = seg[j, 0] + frac[:, None] * d[j]
-        ok = _same_orientation(out, trial, lattice.faces)
-        out = np.where(ok[:, None], trial, out)
+        out = _accept(out, trial, lattice.faces, lattice.bar_radius_mm)
         count += 1
     return out, count
 
@@ -221,13 +219,27 @@ def _closest_on_segments(points: np.ndarray, segs: np.ndarray, chunk: int = 256)
     return best, dist
 
 
-def _same_orientation(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Per vertex: False if any of its triangles flips or nearly collapses when moved."""
+def _accept(before: np.ndarray, trial: np.ndarray, faces: np.ndarray, bar_radius: float) -> np.ndarray:
+    """``trial`` vertex positions, but moves undone where a triangle would flip, nearly collapse, or
+    keep less of an open hole (bars of ``bar_radius``) than ``MIN_OPEN_SHARE`` and than before;
+    repeated until no triangle is made worse (undoing one move can spoil a neighbour)."""
     def normals(v):
         return np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
 
-    n0, n1 = normals(before), normals(after)
-    good = (n0 * n1).sum(axis=1) > 0.2 * np.linalg.norm(n0, axis=1) * np.linalg.norm(n1, axis=1)
-    ok = np.ones(len(before), bool)
-    ok[faces[~good].ravel()] = False
-    return ok
+    def share(v, n):
+        perimeter = sum(np.linalg.norm(v[faces[:, (i + 1) % 3]] - v[faces[:, i]], axis=1) for i in range(3))
+        return 1.0 - perimeter * bar_radius / np.maximum(np.linalg.norm(n, axis=1), 1e-12)
+
+    n0 = normals(before)
+    s0 = share(before, n0)
+    out = trial.copy()
+    for _ in range(20):
+        n1 = normals(out)
+        flat = (n0 * n1).sum(axis=1) <= 0.2 * np.linalg.norm(n0, axis=1) * np.linalg.norm(n1, axis=1)
+        shut = share(out, n1) < np.minimum(MIN_OPEN_SHARE, s0) - 1e-9
+        bad = np.unique(faces[flat | shut].ravel())
+        bad = bad[(out[bad] != before[bad]).any(axis=1)]
+        if len(bad) == 0:
+            break
+        out[bad] = before[bad]
+    return out
