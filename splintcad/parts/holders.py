@@ -34,10 +34,11 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from ..brep.occ import compound, solids_of
+from ..brep.occ import compound, solids_of, subshapes
 from ..errors import StageError
 from ..lattice.lattice import Lattice
 from ..mesh.axis import LimbAxis
+from ..templates import frame_location
 from .skin import bar_samples
 
 
@@ -205,6 +206,24 @@ class Placement:
     def name(self) -> str:
         return f"holder_{'a' if self.side > 0 else 'b'}{self.index}"
 
+    @property
+    def location(self) -> Any:
+        """The holder's frame as a build123d ``Location`` (local -> world): what places its template."""
+        return frame_location(self.origin, self.x_axis, self.z_axis)
+
+    @property
+    def axes(self) -> np.ndarray:
+        """(3, 3): the local X, Y (= Z x X, the split normal up to sign) and Z axes in the world, as rows."""
+        return np.stack([self.x_axis, np.cross(self.z_axis, self.x_axis), self.z_axis])
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 3) in the holder's local frame, mm (vectorised)."""
+        return (np.asarray(points, float) - self.origin) @ self.axes.T
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        """Local points (..., 3) in the world, mm (vectorised)."""
+        return self.origin + np.asarray(local, float) @ self.axes
+
     def as_dict(self) -> dict:
         return {"name": self.name, "side": self.side, "index": self.index,
                 "origin_mm": np.round(self.origin, 4).tolist(),
@@ -308,9 +327,7 @@ def bars_under(placement: Placement, template: Any, nodes: np.ndarray, edges: np
     inside the template's footprint (local x, y extents) below its top: it is
     then inside the holder, whose conformal underside reaches down to the skin.
     """
-    y_axis = np.cross(placement.z_axis, placement.x_axis)
-    pts = bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples) - placement.origin
-    lx, ly, lz = pts @ placement.x_axis, pts @ y_axis, pts @ placement.z_axis
+    lx, ly, lz = np.moveaxis(placement.to_local(bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples)), -1, 0)
     (x0, x1), (y0, y1), (_z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
     inside = (lx > x0) & (lx < x1) & (ly > y0) & (ly < y1) & (lz < z1)
     return int(np.count_nonzero(inside.any(axis=1)))
@@ -324,12 +341,11 @@ def reaches_cutter(placement: Placement, template: Any, bars: Any, samples: int 
         return False
     bb = template.cutter.bounding_box()
     lo, hi = np.array(tuple(bb.min)), np.array(tuple(bb.max))
-    frame = np.stack([placement.x_axis, np.cross(placement.z_axis, placement.x_axis), placement.z_axis])
     nodes, edges = bars.nodes, bars.edges
-    pts = (bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples) - placement.origin) @ frame.T
+    pts = placement.to_local(bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples))
     r = np.asarray(bars.bar_radius, float)[:, None, None]
     bar_in = np.all((pts > lo - r) & (pts < hi + r), axis=2).any()
-    c = (nodes - placement.origin) @ frame.T
+    c = placement.to_local(nodes)
     rn = np.asarray(bars.node_radius, float)[:, None]
     node_in = np.all((c > lo - rn) & (c < hi + rn), axis=1).any()
     return bool(bar_in or node_in)
@@ -350,8 +366,7 @@ def underside_heights(placement: Placement, template: Any, skin: Any, clearance_
     ny = max(3, int(math.ceil((y1 - y0 + 2 * margin_mm) / grid_mm)) + 1)
     gx, gy = np.meshgrid(np.linspace(x0 - margin_mm, x1 + margin_mm, nx),
                          np.linspace(y0 - margin_mm, y1 + margin_mm, ny), indexing="ij")
-    y_axis = np.cross(placement.z_axis, placement.x_axis)
-    base = placement.origin + gx[..., None] * placement.x_axis + gy[..., None] * y_axis
+    base = placement.to_world(np.stack([gx, gy, np.zeros_like(gx)], axis=-1))
     z = np.full(gx.shape, float(template.z_extent_mm[0]))
     for _ in range(iterations):
         d, g = skin.query((base + z[..., None] * placement.z_axis).reshape(-1, 3))
@@ -368,31 +383,32 @@ def conform(placed: Any, placement: Placement, skin: Any, clearance_mm: float,
     """The placed holder's part with its skin-facing side ``clearance_mm`` outside the skin.
 
     Under the template's footprint a block reaching down past the skin is
-    added, then everything below an analytic surface fitted to the heights of
-    :func:`underside_heights` (the skin's offset by ``clearance_mm``) and
-    never below them (:func:`underside_cylinder`: a cylinder round the limb,
-    tilted along it, or a plane) is cut away: the underside follows the skin,
-    lower than the template's own where the skin falls away (so it reaches
-    the bars), higher where it rises. Analytic faces keep the booleans with
-    the bars fast (a B-spline underside made the fuse several times slower). Where
+    added, then everything below a surface of planar triangles on the heights
+    of :func:`underside_heights` (the skin's offset by ``clearance_mm``), raised
+    until it is never below them (:func:`underside_mesh`), is cut away: the
+    underside follows the skin round and along the limb, lower than the
+    template's own where the skin falls away (so it reaches the bars), higher
+    where it rises. Planar faces keep the fuse with the bars fast (their
+    intersections with cylinders and spheres are conics; a cylindrical
+    underside made it about twice as slow, a B-spline one several times). Where
     the skin is steep, a wall beside a column can come closer to the skin
     than the column's own height says; then the surface is fitted further
-    out (:data:`WIDEN_MM` more) until the measured part clears
-    ``clearance_mm - tolerance_mm``. Returns the part (build123d, one solid)
-    and facts (mm): the underside's lowest and highest local z, the extra
-    offset used, the measured clearance, and ``"fit"`` (the
-    :func:`underside_cylinder` fit, for :func:`embedding`).
+    out (:data:`WIDEN_MM` more) until the holder's underside and walls
+    (:func:`fitted_clearance`) clear ``clearance_mm - tolerance_mm``. Returns
+    the part (build123d, one solid) and facts (mm): the underside's lowest and
+    highest local z, the extra offset used, the largest gap left above the
+    offset surface, the measured clearance, and ``"fit"`` (the
+    :func:`underside_mesh` fit, for :func:`embedding`).
     """
     for extra in WIDEN_MM[:max_widen + 1]:
         gx, gy, heights = underside_heights(placement, placed.template, skin, clearance_mm + extra)
         part, fit = _cut_to(placed, placement, gx, gy, heights)
-        measured = part_skin_clearance(part, skin)
+        measured = fitted_clearance(placement, placed.template, fit, skin)
         if measured >= clearance_mm - tolerance_mm:
             break
     return part, {"underside_min_z_mm": round(float(heights.min()), 4),
                   "underside_max_z_mm": round(float(heights.max()), 4), "underside_extra_mm": extra,
-                  "underside": fit["kind"], "underside_radius_mm": round(fit.get("radius", float("inf")), 3),
-                  "underside_gap_mm": round(fit["gap_mm"], 4),
+                  "underside": fit["kind"], "underside_gap_mm": round(fit["gap_mm"], 4),
                   "measured_skin_clearance_mm": round(measured, 4), "fit": fit}
 
 
@@ -424,8 +440,86 @@ def underside_cylinder(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> dict:
     return {"kind": "plane", "z0": a + lift, "slope": b, "slope_y": c, "gap_mm": float(np.max(model + lift - z))}
 
 
+#: Spacing (mm) of the nodes of a holder's triangulated underside (every third grid point).
+UNDERSIDE_NODE_STEP = 3
+
+
+def _tin_z(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The height field of triangles over the grid (xs, ys) with node heights zs (each cell split
+    along its (0,0)-(1,1) diagonal), at local (x, y); clamped to the grid."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    i = np.clip(np.searchsorted(xs, x, side="right") - 1, 0, len(xs) - 2)
+    j = np.clip(np.searchsorted(ys, y, side="right") - 1, 0, len(ys) - 2)
+    s = np.clip((x - xs[i]) / (xs[i + 1] - xs[i]), 0.0, 1.0)
+    t = np.clip((y - ys[j]) / (ys[j + 1] - ys[j]), 0.0, 1.0)
+    z00, z10, z01, z11 = zs[i, j], zs[i + 1, j], zs[i, j + 1], zs[i + 1, j + 1]
+    return np.where(s >= t, z00 + s * (z10 - z00) + t * (z11 - z10), z00 + s * (z11 - z01) + t * (z01 - z00))
+
+
+def underside_mesh(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray, step: int = UNDERSIDE_NODE_STEP) -> dict:
+    """The triangulated underside over the local grid heights gz at (gx, gy), never below them.
+
+    Nodes on every ``step``-th grid point (and the last), planar triangles between; the whole
+    surface is raised until no grid height is above it. Planar faces keep the fuse with the
+    bars' cylinders and spheres cheap (their intersections are conics), and the nodes follow the
+    skin both round and along the limb. Returns ``{"kind": "mesh", "x", "y", "z"}`` (node
+    coordinates, mm) and ``"gap_mm"``: the largest distance (along z) left above a grid height.
+    """
+    nx, ny = gz.shape
+    ix = np.unique(np.r_[np.arange(0, nx, step), nx - 1])
+    iy = np.unique(np.r_[np.arange(0, ny, step), ny - 1])
+    xs, ys = gx[ix, 0], gy[0, iy]
+    zs = gz[np.ix_(ix, iy)].astype(float)
+    model = _tin_z(xs, ys, zs, gx, gy)
+    zs = zs + float(np.max(gz - model))
+    return {"kind": "mesh", "x": xs, "y": ys, "z": zs, "gap_mm": float(np.max(_tin_z(xs, ys, zs, gx, gy) - gz))}
+
+
+def _below_mesh(fit: dict, bottom_z: float):
+    """The solid under a triangulated underside (:func:`underside_mesh`) down to ``bottom_z``, local frame (OCCT)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakePolygon, BRepBuilderAPI_MakeSolid, \
+        BRepBuilderAPI_Sewing
+    from OCP.BRepLib import BRepLib
+    from OCP.gp import gp_Pnt
+    from OCP.TopAbs import TopAbs_SHELL
+
+    xs, ys, zs = fit["x"], fit["y"], fit["z"]
+
+    def face(points):
+        poly = BRepBuilderAPI_MakePolygon()
+        for p in points:
+            poly.Add(gp_Pnt(*map(float, p)))
+        poly.Close()
+        return BRepBuilderAPI_MakeFace(poly.Wire(), True).Face()
+
+    top = lambda i, j: (xs[i], ys[j], zs[i, j])  # noqa: E731
+    sew = BRepBuilderAPI_Sewing(1e-6)
+    for i in range(len(xs) - 1):
+        for j in range(len(ys) - 1):
+            sew.Add(face([top(i, j), top(i + 1, j), top(i + 1, j + 1)]))
+            sew.Add(face([top(i, j), top(i + 1, j + 1), top(i, j + 1)]))
+    nx, ny = len(xs) - 1, len(ys) - 1
+    for side in (0, 1):  # the four walls, each one planar polygon, and the bottom
+        j = side * ny
+        sew.Add(face([top(i, j) for i in range(nx + 1)] + [(xs[-1], ys[j], bottom_z), (xs[0], ys[j], bottom_z)]))
+        i = side * nx
+        sew.Add(face([top(i, j) for j in range(ny + 1)] + [(xs[i], ys[-1], bottom_z), (xs[i], ys[0], bottom_z)]))
+    sew.Add(face([(xs[0], ys[0], bottom_z), (xs[-1], ys[0], bottom_z), (xs[-1], ys[-1], bottom_z),
+                  (xs[0], ys[-1], bottom_z)]))
+    sew.Perform()
+    shells = subshapes(sew.SewedShape(), TopAbs_SHELL)
+    if len(shells) != 1 or sew.NbFreeEdges():
+        raise StageError("the triangulated underside of a holder does not close")
+    solid = BRepBuilderAPI_MakeSolid(shells[0]).Solid()
+    if not BRepLib.OrientClosedSolid_s(solid):
+        raise StageError("the triangulated underside of a holder does not bound a solid")
+    return solid
+
+
 def underside_z(fit: dict, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Local z (mm) of a fitted underside (:func:`underside_cylinder`) over local (x, y)."""
+    """Local z (mm) of a fitted underside (:func:`underside_mesh` or :func:`underside_cylinder`) over local (x, y)."""
+    if fit["kind"] == "mesh":
+        return _tin_z(fit["x"], fit["y"], fit["z"], x, y)
     if fit["kind"] == "cylinder":
         return fit["z0"] + fit["slope"] * x + np.sqrt(np.maximum(fit["radius"] ** 2 - (y - fit["y"]) ** 2, 0.0))
     return fit["z0"] + fit["slope"] * x + fit["slope_y"] * y
@@ -441,10 +535,8 @@ def embedding(placement: Placement, template: Any, fit: dict, nodes: np.ndarray,
     (centreline + radius) above the underside, at centreline points inside the footprint less a bar
     radius and below the holder's top. Negative (or -inf) when no bar reaches it: the holder and the
     bars would not fuse into one solid."""
-    y_axis = np.cross(placement.z_axis, placement.x_axis)
     r = np.broadcast_to(np.asarray(bar_radius, float), (len(edges),))[:, None]
-    pts = bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples) - placement.origin
-    lx, ly, lz = pts @ placement.x_axis, pts @ y_axis, pts @ placement.z_axis
+    lx, ly, lz = np.moveaxis(placement.to_local(bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples)), -1, 0)
     (x0, x1), (y0, y1), (_z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
     inside = (lx > x0 + r) & (lx < x1 - r) & (ly > y0 + r) & (ly < y1 - r) & (lz < z1)
     if not inside.any():
@@ -453,21 +545,25 @@ def embedding(placement: Placement, template: Any, fit: dict, nodes: np.ndarray,
     return float(depth[inside].max())
 
 
-def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> tuple[Any, dict]:
-    """The placed holder fused with a block under its footprint and cut below the analytic surface
-    :func:`underside_cylinder` fits to the local grid heights (gx, gy, gz); (one build123d solid, fit)."""
+def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray,
+            mesh: bool = True) -> tuple[Any, dict]:
+    """The placed holder fused with a block under its footprint and cut below the surface fitted to
+    the local grid heights (gx, gy, gz): triangulated (:func:`underside_mesh`), or with ``mesh=False``
+    the analytic :func:`underside_cylinder`; (one build123d solid, fit)."""
     import build123d as bd
     from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 
     template = placed.template
-    fit = underside_cylinder(gx, gy, gz)
+    fit = underside_mesh(gx, gy, gz) if mesh else underside_cylinder(gx, gy, gz)
     (x0, x1), (y0, y1), (z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
     bottom = float(gz.min()) - 1.0
     top = min(z0 + 0.5 * (z1 - z0), max(z0 + 0.5, float(gz.max()) + 0.5))
     block = bd.Pos(0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (bottom + top)) * bd.Box(x1 - x0, y1 - y0, top - bottom)
     span = 2.0 * (x1 - x0 + y1 - y0) + 40.0
-    tilt = float(np.degrees(np.arctan(fit["slope"])))  # rotation about local -Y raising +x
-    if fit["kind"] == "cylinder":
+    tilt = float(np.degrees(np.arctan(fit.get("slope", 0.0))))  # rotation about local -Y raising +x
+    if fit["kind"] == "mesh":
+        below = bd.Solid(_below_mesh(fit, bottom - 2.0))
+    elif fit["kind"] == "cylinder":
         # Everything inside the cylinder (the limb's side of the underside) is cut away.
         below = (bd.Pos(0, fit["y"], fit["z0"]) * bd.Rot(0, -tilt, 0) * bd.Rot(0, 90, 0)
                  * bd.Cylinder(fit["radius"], span))
@@ -487,6 +583,31 @@ def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, g
     part = bd.Part(compound(solids))  # a bare solid in a build123d 0.10 Part reports volume 0
     part.label = placed.part.label
     return part, fit
+
+
+#: Spacing (mm) of the points on a fitted holder's underside and walls whose skin distance is measured.
+CLEARANCE_SAMPLE_MM = 0.5
+
+
+def fitted_clearance(placement: Placement, template: Any, fit: dict, skin: Any,
+                     step_mm: float = CLEARANCE_SAMPLE_MM) -> float:
+    """Smallest signed distance (mm) from the skin of a fitted holder's skin-facing surfaces: its
+    underside (the fitted surface over the footprint) and its four walls from there up to its top,
+    sampled every ``step_mm`` (vectorised). The walls are taken as the footprint's sides, so
+    chamfers only make the true clearance larger."""
+    (x0, x1), (y0, y1), (_z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
+    xs = np.linspace(x0, x1, max(2, int(math.ceil((x1 - x0) / step_mm)) + 1))
+    ys = np.linspace(y0, y1, max(2, int(math.ceil((y1 - y0) / step_mm)) + 1))
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    under = np.stack([gx.ravel(), gy.ravel(), underside_z(fit, gx.ravel(), gy.ravel())], axis=1)
+    rim = np.concatenate([np.stack([xs, np.full_like(xs, y), ], axis=1) for y in (y0, y1)]
+                         + [np.stack([np.full_like(ys, x), ys], axis=1) for x in (x0, x1)])
+    zb = underside_z(fit, rim[:, 0], rim[:, 1])
+    levels = np.linspace(0.0, 1.0, max(2, int(math.ceil((z1 - zb.min()) / step_mm)) + 1))
+    wz = zb[:, None] + levels[None, :] * np.maximum(z1 - zb, 0.0)[:, None]
+    walls = np.concatenate([np.repeat(rim, len(levels), axis=0), wz.reshape(-1, 1)], axis=1)
+    local = np.concatenate([under, walls])
+    return float(skin.distance(placement.to_world(local)).min())
 
 
 def part_skin_clearance(part: Any, skin: Any, tolerance_mm: float = 0.05) -> float:
