@@ -37,7 +37,7 @@ from .mesh.offset import offset_surface, skin_rims
 from .mesh.remesh import remesh
 from .mesh.landmarks import Landmarks, find_landmarks
 from .mesh.scan import LIMB_LENGTH_RANGE_MM, ScanRepair, load_scan, prepare_scan
-from .mesh.trim import RegionPlan, plan_region, thumb_gap_mm, trim
+from .mesh.trim import RegionPlan, plan_limb_region, thumb_gap_mm, trim
 from .params import DesignParams
 from .parts.skin import lift_lattice
 from .parts.splint import Splint, make_splint, splint_summary
@@ -154,10 +154,9 @@ def stage_axis(state: BuildState) -> dict:
 def stage_region(state: BuildState) -> dict:
     """Landmarks of the scan and the splint kind and region from them (before the heavy stages)."""
     state.landmarks = find_landmarks(state.scan, state.axis)
-    if state.landmarks.axis is not None:  # a leg on a foot: the splint is cut square to the leg's own axis
-        state.axis, state.profile = state.landmarks.axis, profile(state.scan, state.landmarks.axis)
-    state.region = plan_region(state.scan, state.axis, state.profile, state.landmarks, state.params,
-                               source=state.source)
+    # A leg on a foot is cut square to the leg's own axis (a foot-and-ankle scan: to the foot's).
+    state.region, state.axis, state.profile = plan_limb_region(state.scan, state.axis, state.profile,
+                                                               state.landmarks, state.params, source=state.source)
     return {"landmarks": state.landmarks.as_dict(), "kind": state.region.kind, "reason": state.region.reason,
             "plan": state.region.facts}
 

@@ -168,15 +168,33 @@ def test_lower_leg_scan_gets_a_sleeve_above_the_ankle():
     assert state.region.facts["proximal_cut_mm"] - state.region.facts["distal_cut_mm"] > 100
 
 
-def test_foot_and_ankle_scan_names_what_is_missing():
-    from splintcad.errors import InputError
-
+def test_foot_and_ankle_scan_gets_a_sleeve_on_the_foot():
+    """Too little leg above the malleoli for a sleeve there: a sleeve on the foot, along the scan's own
+    axis, and the reason says why (the dev scans all build a splint)."""
     state, region = _scan_region("foot_ankle_kiri_1.stl")
-    with pytest.raises(InputError, match="a foot and only .* mm of leg .* above the malleoli") as err:
-        region()
-    assert "foot_ankle_kiri_1.stl" in str(err.value)
+    principal = state.axis
+    region()
     lm = state.landmarks
     assert lm.limb == "lower" and 60 < lm["ankle"].t_mm < 110 and lm["heel"].t_mm < lm["ankle"].t_mm
+    assert state.region.kind == "sleeve" and state.region.facts["on"] == "foot"
+    assert state.axis is principal and lm.axis is not None
+    assert "a foot with only 22 mm of leg above the malleoli" in state.region.reason, state.region.reason
+
+
+def test_foot_and_ankle_scan_with_the_leg_cut_fixed_names_what_is_missing():
+    """No room for a sleeve on the leg nor on the foot (the design's fractions leave 10 % of it): the
+    error names the scan and says what a sleeve needs."""
+    from splintcad.errors import InputError
+    from splintcad.mesh.landmarks import find_landmarks
+    from splintcad.mesh.trim import ShortLegError, plan_limb_region
+
+    state, _ = _scan_region("foot_ankle_kiri_1.stl")
+    lm = find_landmarks(state.scan, state.axis)
+    with pytest.raises(InputError, match="a sleeve needs 40 mm") as err:
+        plan_limb_region(state.scan, state.axis, state.profile, lm,
+                         state.params.replace(trim_distal_fraction=0.6, trim_proximal_fraction=0.7),
+                         source="foot.stl")
+    assert str(err.value).startswith("foot.stl: ") and not isinstance(err.value, ShortLegError)
 
 
 def test_residual_arm_is_no_foot():

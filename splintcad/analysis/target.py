@@ -46,7 +46,7 @@ from ..mesh.axis import limb_axis, profile
 from ..mesh.landmarks import find_landmarks
 from ..mesh.remesh import remesh
 from ..mesh.scan import load_scan, prepare_scan
-from ..mesh.trim import plan_region, trim
+from ..mesh.trim import plan_limb_region, trim
 from ..parts.holders import split_plane
 from ..synthetic import forearm
 from .loads import LoadSettings, analyse_strength
@@ -128,9 +128,8 @@ def search(source, params, progress=None, points: int = GRID) -> SearchResult:
         scan, _ = load_scan(source, params.units)
     axis = limb_axis(scan)
     landmarks = find_landmarks(scan, axis)
-    axis = landmarks.axis or axis  # a leg on a foot: along the leg (as the region stage does)
-    prof = profile(scan, axis)
-    region = plan_region(scan, axis, prof, landmarks, base, source=source)
+    # As the region stage: a leg on a foot along the leg, a foot-and-ankle scan along the foot.
+    region, axis, prof = plan_limb_region(scan, axis, profile(scan, axis), landmarks, base, source=source)
     offset = trimesh.Trimesh(scan.vertices + (r_mid + params.clearance_mm) * scan.vertex_normals, scan.faces,
                              process=False)
     patch, _ = trim(offset, axis, prof, base, region)

@@ -35,6 +35,7 @@ until each rim in the distal or proximal half lies at least
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 from dataclasses import dataclass, field
@@ -47,6 +48,7 @@ from ..errors import InputError, StageError
 from ..lattice.lattice import Lattice
 from ..params import DesignParams, Plane
 from .axis import LimbAxis, Profile
+from .axis import profile as section_profile
 from .landmarks import Landmarks
 from .offset import skin_rims
 
@@ -117,6 +119,39 @@ class RegionPlan:
     facts: dict = field(default_factory=dict)
 
 
+class ShortLegError(InputError):
+    """A leg on a foot with too little leg above the malleoli for a sleeve there (``leg_mm`` of it)."""
+
+    def __init__(self, path: str | os.PathLike, problem: str, leg_mm: float):
+        super().__init__(path, problem)
+        self.leg_mm = leg_mm
+
+
+def plan_limb_region(scan: trimesh.Trimesh, axis: LimbAxis, limb_profile: Profile, landmarks: Landmarks,
+                     params: DesignParams, source: str | os.PathLike = "scan"
+                     ) -> tuple[RegionPlan, LimbAxis, Profile]:
+    """(the region, the axis and profile it is cut square to) for a scan with these landmarks.
+
+    A leg on a foot is cut square to the leg's own axis (``landmarks.axis``).
+    A foot scan with too little leg above the malleoli for a sleeve there (a
+    foot-and-ankle scan) gets a sleeve on the foot along the scan's own axis
+    instead, its reason saying so, unless the design fixes the kind's cuts.
+    """
+    leg = landmarks.axis
+    if leg is None:
+        return plan_region(scan, axis, limb_profile, landmarks, params, source), axis, limb_profile
+    leg_profile = section_profile(scan, leg)
+    try:
+        return plan_region(scan, leg, leg_profile, landmarks, params, source), leg, leg_profile
+    except ShortLegError as short:
+        foot = Landmarks("lower", {}, notes=landmarks.notes)  # no joints along the foot's own axis
+        plan = plan_region(scan, axis, limb_profile, foot, params, source)
+        reason = (f"{'auto' if params.kind == 'auto' else 'kind = sleeve'}: a foot with only "
+                  f"{short.leg_mm:.0f} mm of leg above the malleoli (a sleeve there needs {MIN_STRETCH_MM:g} mm), "
+                  f"so a sleeve on the foot, along the scan's own axis")
+        return dataclasses.replace(plan, reason=reason, facts={**plan.facts, "on": "foot"}), axis, limb_profile
+
+
 def plan_region(scan: trimesh.Trimesh, axis: LimbAxis, profile: Profile, landmarks: Landmarks,
                 params: DesignParams, source: str | os.PathLike = "scan") -> RegionPlan:
     """The splint kind and its cut positions, checked against the scan (cheap: no offset needed).
@@ -157,10 +192,10 @@ def plan_region(scan: trimesh.Trimesh, axis: LimbAxis, profile: Profile, landmar
             if t_proximal - t_distal < MIN_STRETCH_MM:
                 left = max(t_proximal - t_distal, 0)
                 if ankle is not None and not cuts:
-                    raise InputError(source, f"a foot and only {left:.0f} mm of leg between {ANKLE_MARGIN_MM:g} mm "
+                    raise ShortLegError(source, f"a foot and only {left:.0f} mm of leg between {ANKLE_MARGIN_MM:g} mm "
                                              f"above the malleoli (ankle {ankle.t_mm:.0f} mm above the sole) and "
                                              f"the scan's proximal cut; a sleeve needs {MIN_STRETCH_MM:g} mm: scan "
-                                             f"more of the leg")
+                                             f"more of the leg", left)
                 raise InputError(source, f"no hand and only {left:.0f} mm of limb between "
                                          f"the cut and the joint ({names}); a sleeve needs {MIN_STRETCH_MM:g} mm")
             facts["clear_stretch_mm"] = [round(a - axis.t_distal, 1), round(b - axis.t_distal, 1)]
