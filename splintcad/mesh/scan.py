@@ -473,7 +473,9 @@ def prepare_scan(mesh: trimesh.Trimesh, units: str = "auto", source: str | os.Pa
     limb, oriented = _orient_and_fill(limb)
     enclosed = limb.volume if limb.is_watertight else fan_caps(limb)[0].volume
     thickness = 2.0 * enclosed / limb.area
-    if thickness < MIN_MEAN_THICKNESS_MM:
+    # Only a limb-sized piece can be told a shell: at wrong units every piece is "thin", and the size
+    # check after loading names the units.
+    if thickness < MIN_MEAN_THICKNESS_MM and shapes[main].plausible(scale):
         raise InputError(source, f"the limb piece is a thin shell: it encloses {enclosed / 1000:.0f} cm3 with "
                                  f"{limb.area / 100:.0f} cm2 of surface ({thickness:.1f} mm thick on average, a limb "
                                  f"is {MIN_MEAN_THICKNESS_MM:g} mm or more), like a cast or socket scanned inside "
