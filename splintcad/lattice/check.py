@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io import check_mesh_file
-from .lattice import Lattice, read_lattice
+from .lattice import Lattice, read_lattice, unique_edges
 
 
 def read_lattice_file(path: str | os.PathLike, bar_radius_mm: float, need_interior: bool = False) -> Lattice:
@@ -31,7 +31,7 @@ def read_lattice_file(path: str | os.PathLike, bar_radius_mm: float, need_interi
         raise InputError(path, f"{flat} of {len(f)} triangles have no area (collinear or repeated vertices); "
                                f"a lattice needs proper triangles")
     edges = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, uses = np.unique(edges, axis=0, return_counts=True)
+    _, uses = unique_edges(edges, return_counts=True)
     if (uses > 2).any():
         raise InputError(path, f"{int((uses > 2).sum())} edges are shared by more than two triangles; a lattice "
                                f"must be a manifold surface")

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import igl
 import numpy as np
 import trimesh
 
@@ -79,7 +80,9 @@ def rim_band(lattice: Lattice, rim_radius_mm: float, node_radius_factor: float,
     lift = max(rim_radius_mm - r, 0.0)
     if lift > 0 and rim_node.any():
         support = lattice.support.mesh
-        _, _, tri = trimesh.proximity.closest_point(support, v[rim_node])
+        # libigl's AABB tree: the same closest triangles as trimesh's, without building an R-tree.
+        _, tri, _ = igl.point_mesh_squared_distance(v[rim_node], np.asarray(support.vertices, float),
+                                                    np.asarray(support.faces, np.int64))
         v[rim_node] += lift * support.face_normals[tri]
     radii = np.where(rim_edge, rim_radius_mm, r)
     out = Lattice(v, lattice.faces, r, lattice.surface)

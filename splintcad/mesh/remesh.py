@@ -40,7 +40,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from ..errors import StageError
-from ..lattice.lattice import Lattice, Surface
+from ..lattice.lattice import Lattice, Surface, unique_edges
 
 REMESH_ITERATIONS = 8
 TARGET_CORRECTIONS = 3
@@ -123,7 +123,7 @@ def _collapse_short_rim_edges(vertices: np.ndarray, faces: np.ndarray, threshold
     faces = np.asarray(faces, np.int64)
     for _ in range(passes):
         edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        unique, counts = np.unique(edges, axis=0, return_counts=True)
+        unique, counts = unique_edges(edges, return_counts=True)
         rim = unique[counts == 1]
         length = np.linalg.norm(vertices[rim[:, 1]] - vertices[rim[:, 0]], axis=1)
         rim, length = rim[length < threshold_mm], length[length < threshold_mm]

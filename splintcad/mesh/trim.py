@@ -45,7 +45,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, StageError
-from ..lattice.lattice import Lattice
+from ..lattice.lattice import Lattice, unique_edges
 from ..params import DesignParams, Plane
 from .axis import LimbAxis, Profile
 from .axis import profile as section_profile
@@ -516,7 +516,7 @@ def cut_by_field(vertices: np.ndarray, faces: np.ndarray, f: np.ndarray) -> tupl
         a, b, c = rolled[:, 0], rolled[:, 1], rolled[:, 2]
         # Edges crossing the cut: (a, b) and (c, a).
         edges = np.sort(np.concatenate([np.stack([a, b], 1), np.stack([c, a], 1)]), axis=1)
-        uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+        uniq, inv = unique_edges(edges, return_inverse=True)
         inv = inv.ravel()
         fa, fb = f[uniq[:, 0]], f[uniq[:, 1]]
         w = fa / (fa - fb)
