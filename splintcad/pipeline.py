@@ -37,7 +37,7 @@ from .mesh.offset import offset_surface, skin_rims
 from .mesh.remesh import remesh
 from .mesh.landmarks import Landmarks, find_landmarks
 from .mesh.scan import LIMB_LENGTH_RANGE_MM, ScanRepair, load_scan, prepare_scan
-from .mesh.trim import RegionPlan, plan_limb_region, thumb_gap_mm, trim
+from .mesh.trim import RegionPlan, plan_limb_region, region_planes, thumb_gap_mm, trim
 from .params import DesignParams
 from .parts.skin import lift_lattice
 from .parts.splint import Splint, make_splint, splint_summary
@@ -162,7 +162,8 @@ def stage_region(state: BuildState) -> dict:
 
 
 def stage_offset(state: BuildState) -> dict:
-    state.offset, report = offset_surface(state.scan, state.params.offset_mm)
+    planes = region_planes(state.region, state.axis) if state.region is not None else ()
+    state.offset, report = offset_surface(state.scan, state.params.offset_mm, planes=planes)
     state.rims = skin_rims(state.scan)
     return report.as_dict()
 

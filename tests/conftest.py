@@ -78,16 +78,18 @@ def cached_build(tmp_path_factory):
 @pytest.fixture(scope="session")
 def wrist_sleeve_state(wrist_draft_state):
     """The real wrist as a forced ``sleeve`` (today's forearm band): the default
-    build's offset, trimmed and remeshed again."""
+    build's scan, offset for the sleeve's region, trimmed and remeshed again."""
     from dataclasses import replace
 
     from splintcad.params import DesignParams
+    from splintcad.mesh.offset import offset_surface
     from splintcad.mesh.remesh import remesh
-    from splintcad.mesh.trim import plan_region, trim
+    from splintcad.mesh.trim import plan_region, region_planes, trim
 
     state, _ = wrist_draft_state
     params = DesignParams(kind="sleeve")
     plan = plan_region(state.scan, state.axis, state.profile, state.landmarks, params, state.source)
-    patch, report = trim(state.offset, state.axis, state.profile, params, plan)
+    offset, _ = offset_surface(state.scan, params.offset_mm, planes=region_planes(plan, state.axis))
+    patch, report = trim(offset, state.axis, state.profile, params, plan)
     draft = remesh(patch, params.spacing_mm, params.bar_radius_mm)
-    return replace(state, params=params, region=plan, patch=patch, draft=draft, lattice=draft), report
+    return replace(state, params=params, region=plan, offset=offset, patch=patch, draft=draft, lattice=draft), report

@@ -85,3 +85,24 @@ def test_offset_is_deterministic_and_moves_with_the_skin():
     c, _ = offset_surface(moved, 2.0)
     np.testing.assert_array_equal(a.faces, c.faces)
     np.testing.assert_allclose(c.vertices - [123.25, -40.5, 7.0], a.vertices, atol=1e-9)
+
+
+def test_a_region_cropped_offset_is_the_whole_offset_between_its_planes():
+    """A long tube offset for a region in its middle: the same surface between the planes, a smaller field."""
+    from splintcad.params import Plane
+
+    tube = trimesh.creation.cylinder(radius=25.0, height=300.0, sections=64)
+    tube = trimesh.Trimesh(tube.vertices, tube.faces[np.abs(tube.face_normals[:, 2]) < 0.5]).subdivide_to_size(4.0)
+    planes = (Plane((0, 0, -40.0), (0, 0, 1)), Plane((0, 0, 30.0), (0, 0, -1)))
+    whole, whole_report = offset_surface(tube, 2.0)
+    cropped, report = offset_surface(tube, 2.0, planes=planes)
+    assert cropped.is_watertight and report.cropped_faces > 0 and report.open_rims == 2
+    assert report.field_cells < 0.5 * whole_report.field_cells
+    # Between the planes every point of the cropped offset is 2 mm from the whole tube ...
+    between = np.abs(cropped.vertices[:, 2] - (-5.0)) <= 35.0
+    assert np.abs(_distance(tube, cropped.vertices[between]) - 2.0).max() < 0.1
+    # ... and the crop's own caps stay beyond the planes by more than the margin less the offset.
+    z = cropped.vertices[:, 2]
+    assert z.min() < -40.0 - off.CROP_MARGIN_MM and z.max() > 30.0 + off.CROP_MARGIN_MM
+    assert np.abs(_distance(tube, cropped.vertices[(z > -40.0 - off.CROP_MARGIN_MM) & (z < 30 + off.CROP_MARGIN_MM)])
+                  - 2.0).max() < 0.1

@@ -96,14 +96,13 @@ def test_example_auto_is_a_sleeve(example_draft_state):
     assert report["stages"]["trim"]["kind"] == "sleeve"
 
 
-def test_forced_sleeve_is_todays_patch(wrist_draft_state, wrist_sleeve_state):
+def test_forced_sleeve_is_todays_patch(wrist_sleeve_state):
     """kind = sleeve cuts where the forearm band always did (90 and 190.5 mm from the wrist scan's end)."""
     state, report = wrist_sleeve_state
     assert state.region.kind == "sleeve"
     assert abs(report.distal_cut_mm - 90.0) < 0.5 and abs(report.proximal_cut_mm - 190.47) < 0.5
     # The sleeve path is the plane cut of old, unchanged: the same patch as trimming without a plan.
-    full, _ = wrist_draft_state
-    old, _ = trim(full.offset, full.axis, full.profile, DesignParams())
+    old, _ = trim(state.offset, state.axis, state.profile, DesignParams())
     assert np.array_equal(old.vertices, state.patch.vertices) and np.array_equal(old.faces, state.patch.faces)
 
 

@@ -9,7 +9,7 @@ import trimesh
 from splintcad.errors import StageError
 from splintcad.lattice.lattice import read_lattice
 from splintcad.lattice.measure import measure
-from splintcad.mesh.trim import trim
+from splintcad.mesh.trim import region_planes, trim
 from splintcad.params import DesignParams
 
 # Distance-field offset: stated tolerance on |distance to skin - offset|.
@@ -40,8 +40,12 @@ def test_offset_is_at_bar_radius_within_tolerance(draft_state):
     state, report = draft_state
     off = state.offset
     assert off.is_watertight and off.volume > state.scan.volume
-    # Independent check on random surface points, not just the mesh vertices.
-    points, _ = trimesh.sample.sample_surface(off, 4000, seed=2)
+    # Independent check on random surface points, not just the mesh vertices, in the region's
+    # planes (the skin is cropped a margin beyond them, so the offset is exact there).
+    points, _ = trimesh.sample.sample_surface(off, 8000, seed=2)
+    for plane in region_planes(state.region, state.axis):
+        points = points[(points - plane.point) @ plane.normal >= 0]
+    assert len(points) > 2000
     _, dist, _ = trimesh.proximity.closest_point(state.scan, points)
     assert np.abs(dist - state.params.offset_mm).max() < OFFSET_TOLERANCE_MM
     facts = report["stages"]["offset"]

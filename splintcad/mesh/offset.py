@@ -59,6 +59,8 @@ MEASURE_SAMPLES = 20_000
 MAX_FIELD_CELLS = 12_000_000
 #: Coarsest cell, as a fraction of the offset, before a scan is refused.
 MAX_CELL_FRACTION = 1.0
+#: Skin kept beyond the splint region's planes for the offset, mm on top of the offset distance.
+CROP_MARGIN_MM = 10.0
 # Marching-cubes corner order (libigl, as VTK): (x, y, z) offsets of a cell's 8 corners.
 _CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
 
@@ -79,6 +81,7 @@ class OffsetReport:
     cap_faces: int = 0  # triangles of those caps
     field_cells: int = 0  # grid points of the distance field
     exact_points: int = 0  # of those, given the exact distance (the narrow band)
+    cropped_faces: int = 0  # skin triangles beyond the region's planes (+ CROP_MARGIN_MM), left out
 
     def as_dict(self) -> dict:
         return self.__dict__.copy()
@@ -110,6 +113,34 @@ def close_rims(skin: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int, int]:
         return skin, 0, 0
     closed, added = fan_caps(skin)
     return closed, int(comp.max()) + 1, added
+
+
+def crop_to_slab(skin: trimesh.Trimesh, planes, margin_mm: float) -> tuple[trimesh.Trimesh, int]:
+    """``skin`` without the faces farther than ``margin_mm`` outside any of ``planes`` (each with a
+    ``point`` and a ``normal`` towards the kept side, mm): (cropped skin, faces dropped).
+
+    A face is kept whole when any of its vertices is within the margin, so every
+    new rim lies beyond the margin. The offset inside the planes is the same as
+    the whole skin's when ``margin_mm`` exceeds the offset distance by more than a
+    field cell: a point there is ``offset_mm`` from its nearest skin, which the crop
+    keeps, and the caps of the new rims are too far to matter. The trim then cuts
+    at the planes, so the distance field needs to cover only the splint's region
+    (plus the margin), not the whole scan.
+    """
+    v = np.asarray(skin.vertices, float)
+    inside = np.ones(len(v), bool)
+    for plane in planes:
+        normal = np.asarray(plane.normal, float)
+        inside &= (v - np.asarray(plane.point, float)) @ (normal / np.linalg.norm(normal)) >= -margin_mm
+    keep = inside[np.asarray(skin.faces)].any(axis=1)
+    dropped = int(np.count_nonzero(~keep))
+    if dropped == 0 or not keep.any():
+        return skin, 0
+    faces = np.asarray(skin.faces)[keep]
+    used = np.unique(faces)
+    remap = np.full(len(v), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return trimesh.Trimesh(v[used], remap[faces], process=False), dropped
 
 
 def field_cell_size(bounds: np.ndarray, offset_mm: float, cell_size_mm: float) -> tuple[float, int]:
@@ -237,7 +268,7 @@ def _outer_piece(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
 
 
 def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
-                   cell_size_mm: float = 1.0) -> tuple[trimesh.Trimesh, OffsetReport]:
+                   cell_size_mm: float = 1.0, planes=()) -> tuple[trimesh.Trimesh, OffsetReport]:
     """The closed surface at distance ``offset_mm`` outside ``skin``.
 
     Args:
@@ -245,6 +276,10 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
         offset_mm: distance from the skin, mm (bar radius + clearance).
         cell_size_mm: voxel size of the distance field; smaller is closer to the
             exact offset and slower (coarsened for very large scans, see the module).
+        planes: the splint region's bounding planes (``point``, ``normal`` to the
+            kept side); the skin is cropped ``offset_mm + CROP_MARGIN_MM`` beyond
+            them first (:func:`crop_to_slab`), so the offset is exact inside them
+            and costs what the region needs. Default: the whole skin.
 
     Raises:
         StageError: when the scan is too large for the distance field, or the
@@ -252,7 +287,9 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
     """
     if offset_mm <= 0:
         raise ValueError(f"offset_mm must be > 0, got {offset_mm}")
-    closed, rims, cap_faces = close_rims(skin)
+    cropped, dropped = crop_to_slab(skin, planes, offset_mm + CROP_MARGIN_MM) if planes else (skin, 0)
+    closed, capped, cap_faces = close_rims(cropped)
+    rims = len(skin_rims(skin)) if dropped else capped  # the scan's own open rims, not the crop's
     cell, cells = field_cell_size(closed.bounds, offset_mm, cell_size_mm)
     mv, mf, exact = offset_field(closed.vertices, closed.faces, offset_mm, cell)
     mv, mf, pieces = _outer_piece(mv, mf)
@@ -262,13 +299,13 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
     out = ms.current_mesh()
     mesh = trimesh.Trimesh(out.vertex_matrix(), out.face_matrix(), process=False)
     if not mesh.is_watertight:
-        raise StageError(f"offset surface is not closed ({pieces} pieces, {rims} open rims capped): "
+        raise StageError(f"offset surface is not closed ({pieces} pieces, {capped} open rims capped): "
                          f"the scan may have defects its repair did not mend; please report it with the scan")
     if mesh.volume < 0:
         mesh.invert()
     report = measure_offset(closed, mesh, offset_mm, cell, crossing)
     report = OffsetReport(**{**report.as_dict(), "open_rims": rims, "cap_faces": cap_faces,
-                             "field_cells": cells, "exact_points": exact})
+                             "field_cells": cells, "exact_points": exact, "cropped_faces": dropped})
     return mesh, report
 
 

@@ -384,6 +384,15 @@ def default_cuts(axis: LimbAxis, profile: Profile, params: DesignParams,
     return t_distal, t_proximal, wrist_t, hand_t
 
 
+def region_planes(plan: RegionPlan, axis: LimbAxis) -> tuple[Plane, Plane]:
+    """The two planes that bound ``plan``'s region (normals to the kept side): everything the trim
+    keeps lies between them, so the offset needs the skin near them only."""
+    if plan.kind == "sleeve":
+        return (Plane(tuple(axis.point(plan.t_distal_cut)), tuple(axis.direction)),
+                Plane(tuple(axis.point(plan.t_proximal_cut)), tuple(-np.asarray(axis.direction))))
+    return plan.distal_plane, plan.proximal_plane
+
+
 def trim(surface: trimesh.Trimesh, axis: LimbAxis, profile: Profile,
          params: DesignParams, plan: RegionPlan | None = None,
          rims: tuple[np.ndarray, ...] = ()) -> tuple[trimesh.Trimesh, TrimReport]:
