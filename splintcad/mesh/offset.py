@@ -67,7 +67,8 @@ _CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 
 
 @dataclass(frozen=True)
 class OffsetReport:
-    """How close the offset surface is to the exact offset. Lengths in mm."""
+    """How close the offset surface is to the exact offset (between the region's planes when the skin
+    was cropped to them). Lengths in mm."""
 
     offset_mm: float
     cell_size_mm: float
@@ -303,22 +304,26 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
                          f"the scan may have defects its repair did not mend; please report it with the scan")
     if mesh.volume < 0:
         mesh.invert()
-    report = measure_offset(closed, mesh, offset_mm, cell, crossing)
+    report = measure_offset(closed, mesh, offset_mm, cell, crossing, planes if dropped else ())
     report = OffsetReport(**{**report.as_dict(), "open_rims": rims, "cap_faces": cap_faces,
                              "field_cells": cells, "exact_points": exact, "cropped_faces": dropped})
     return mesh, report
 
 
 def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: float,
-                   cell_size_mm: float = float("nan"), self_intersecting: int = -1) -> OffsetReport:
+                   cell_size_mm: float = float("nan"), self_intersecting: int = -1, planes=()) -> OffsetReport:
     """Deviation of ``mesh`` from the exact offset of ``skin``, at vertices and centroids.
 
     Measured on at most ``MEASURE_SAMPLES`` vertices and as many centroids, drawn
-    with a fixed seed (exact point-to-triangle distances, libigl).
+    with a fixed seed (exact point-to-triangle distances, libigl); with ``planes``
+    only between them (the region the trim keeps: a cropped skin's caps are no skin).
     """
     rng = np.random.default_rng(0)
 
     def sample(points: np.ndarray) -> np.ndarray:
+        for plane in planes:
+            normal = np.asarray(plane.normal, float)
+            points = points[(points - np.asarray(plane.point, float)) @ normal >= 0]
         if len(points) <= MEASURE_SAMPLES:
             return points
         return points[np.sort(rng.choice(len(points), MEASURE_SAMPLES, replace=False))]

@@ -20,7 +20,9 @@ plane cuts leave rims of 1 mm edges. So:
 
 ``targetlen`` is not the mean edge length MeshLab produces, so the target is
 corrected by the measured ratio (at most ``TARGET_CORRECTIONS`` times) until
-the mean edge length is within 2 % of the spacing.
+the mean edge length is within 2 % of the spacing. A result with a closed hole
+(a triangle whose inradius is at most the bar radius, usually a sliver at a rim)
+is remeshed at ``RETRY_FACTORS`` times that target too, and the best is kept.
 
 Mending. On real scans the remesher now and then leaves a lattice wound
 inconsistently or with a non-manifold vertex (two rim arcs through one node).
@@ -41,6 +43,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import StageError
 from ..lattice.lattice import Lattice, Surface, unique_edges
+from ..lattice.measure import triangle_geometry, triangle_quality
 
 REMESH_ITERATIONS = 8
 TARGET_CORRECTIONS = 3
@@ -59,18 +62,39 @@ def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
     """
     pv, pf = np.asarray(patch.vertices, float), np.asarray(patch.faces, np.int64)
     coarse = _coarse(pv, pf, float(patch.area), spacing_mm)
-    target = spacing_mm
-    for _ in range(TARGET_CORRECTIONS + 1):
+    surface = Surface(pv, pf)
+
+    def at(target: float) -> tuple[Lattice, float]:
         vertices, faces, target = _isotropic_mended(coarse, patch, target, iterations, spacing_mm)
         # MeshLab reprojects onto its decimated working copy; put the nodes back
         # on the patch itself (moves of up to ~2 mm, mean ~0.2 mm).
         vertices = igl.point_mesh_squared_distance(np.asarray(vertices, float), pv, pf)[2]
-        lattice = Lattice(vertices, faces, bar_radius_mm, Surface(pv, pf))
+        return Lattice(vertices, faces, bar_radius_mm, surface), target
+
+    target = spacing_mm
+    for _ in range(TARGET_CORRECTIONS + 1):
+        lattice, target = at(target)
         ratio = spacing_mm / lattice.edge_lengths.mean()
         if abs(ratio - 1) < 0.02:
             break
         target *= ratio
+    # A draft with a closed hole (a sliver at a rim, bars of bar_radius_mm fill it) is remeshed at the
+    # nearby targets too and the best kept (fewest closed holes, then the best q_min): the optimiser
+    # keeps no state with a lower q_min than its input, so it cannot always trade a sliver away.
+    best = (_closed_holes(lattice), -float(triangle_quality(lattice.vertices, lattice.faces).min()))
+    for factor in RETRY_FACTORS if best[0] else ():
+        trial, _ = at(target * factor)
+        found = (_closed_holes(trial), -float(triangle_quality(trial.vertices, trial.faces).min()))
+        if found < best:
+            lattice, best = trial, found
+        if best[0] == 0:
+            break
     return lattice
+
+
+def _closed_holes(lattice: Lattice) -> int:
+    """Triangles whose inradius is at most the bar radius (bars leave no hole)."""
+    return int(np.count_nonzero(triangle_geometry(lattice.vertices, lattice.faces)[1] <= lattice.bar_radius_mm))
 
 
 def _coarse(vertices: np.ndarray, faces: np.ndarray, area: float, spacing_mm: float) -> tuple[np.ndarray, np.ndarray]:
