@@ -23,6 +23,11 @@ both ends of such an edge are within one cell of the iso-surface). So:
    the iso-level in the outside are dropped;
 4. marching cubes on the cells whose corners lie on both sides.
 
+Region crop. The region (planned before the offset) lies between two planes;
+the skin farther than the offset + ``CROP_MARGIN_MM`` beyond them is left out
+(:func:`crop_to_slab`), so a leg-and-foot scan with a sleeve on the shin needs a
+field around the shin only. Inside the planes the result is the whole skin's offset.
+
 Memory and time follow the number of grid cells: a scan whose bounding box
 would need more than ``MAX_FIELD_CELLS`` at ``cell_size_mm`` gets coarser cells
 (up to ``MAX_CELL_FRACTION`` of the offset); beyond that it is refused before
