@@ -59,7 +59,7 @@ from . import __version__, pipeline
 from .brep.workers import WORKERS_ENV
 from .errors import InputError, SplintError
 from .fingerprint import EXAMPLE, input_hash
-from .guard import run_bounded
+from .guard import overrun_message, run_bounded
 from .io import OutputFolder, atomic_write, is_complete
 from .options import option, options
 from .params import DesignParams
@@ -271,9 +271,8 @@ def build_job(job: Job, outdir: str, solid_workers: int | None = None) -> dict:
         return _crash_row(job, outdir, f"exit status {outcome.exit_code}")
     OutputFolder(outdir).remove_leftovers()
     return {"scan": job.scan, "name": job.name, "outdir": outdir, "status": "failed", "error_kind": "input",
-            "error": f"{job.scan}: the build ran past its time budget of {job.max_seconds:g} s (max_seconds) "
-                     f"inside a step that cannot be interrupted and was stopped; nothing was written: "
-                     f"raise the budget", "time_s": round(time.perf_counter() - start, 3)}
+            "error": f"{job.scan}: {overrun_message(job.max_seconds, 'max_seconds')}",
+            "time_s": round(time.perf_counter() - start, 3)}
 
 
 def _build_row(job: Job, outdir: str) -> dict:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from . import __version__, progress
 from .errors import Interrupted, SplintError
-from .guard import run_bounded
+from .guard import overrun_message, run_bounded
 from .io import OutputFolder, to_json
 from .options import add_design_arguments, design_overrides
 from .params import DesignParams
@@ -251,9 +251,8 @@ def _bounded_build(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         with contextlib.suppress(OSError):
             d.rmdir()
     label = "built-in example" if args.example else args.scan
-    print(f"splintcad: error: {label}: the build ran past its time budget of {args.max_seconds:g} s "
-          f"(--max-seconds) inside a step that cannot be interrupted and was stopped after "
-          f"{time.monotonic() - t0:.0f} s; nothing was written: raise the budget", file=sys.stderr)
+    print(f"splintcad: error: {label}: {overrun_message(args.max_seconds, '--max-seconds', time.monotonic() - t0)}",
+          file=sys.stderr)
     return EXIT_INPUT
 
 

@@ -136,6 +136,13 @@ def hard_grace(max_seconds: float) -> float:
     return min(max(2.0, 0.05 * max_seconds), 30.0)
 
 
+def overrun_message(max_seconds: float, option: str, elapsed_s: float | None = None) -> str:
+    """What a build killed by :func:`run_bounded` tells the user (``option`` names the budget's setting)."""
+    after = f" after {elapsed_s:.0f} s" if elapsed_s is not None else ""
+    return (f"the build ran past its time budget of {max_seconds:g} s ({option}) inside a step that cannot be "
+            f"interrupted and was stopped{after}; nothing was written: raise the budget")
+
+
 @dataclass(frozen=True)
 class Bounded:
     """What :func:`run_bounded` got: the function's value (None when it did not return one), the

@@ -22,7 +22,7 @@ plane cuts leave rims of 1 mm edges. So:
 corrected by the measured ratio (at most ``TARGET_CORRECTIONS`` times) until
 the mean edge length is within 2 % of the spacing. A result with a closed hole
 (a triangle whose inradius is at most the bar radius, usually a sliver at a rim)
-is remeshed at ``RETRY_FACTORS`` times that target too, and the best is kept.
+is remeshed at ``SLIVER_FACTORS`` times that target too, and the best is kept.
 
 Mending. On real scans the remesher now and then leaves a lattice wound
 inconsistently or with a non-manifold vertex (two rim arcs through one node).
@@ -49,6 +49,8 @@ REMESH_ITERATIONS = 8
 TARGET_CORRECTIONS = 3
 RIM_MERGE_FRACTION = 0.6
 RETRY_FACTORS = (1.03, 0.97, 1.06, 0.94)
+#: Targets (x the corrected one) tried when a draft has a closed hole: slivers move with small changes.
+SLIVER_FACTORS = (0.99, 1.01, 0.98, 1.02)
 COARSE_FACTOR = 8
 
 
@@ -82,7 +84,7 @@ def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
     # nearby targets too and the best kept (fewest closed holes, then the best q_min): the optimiser
     # keeps no state with a lower q_min than its input, so it cannot always trade a sliver away.
     best = (_closed_holes(lattice), -float(triangle_quality(lattice.vertices, lattice.faces).min()))
-    for factor in RETRY_FACTORS if best[0] else ():
+    for factor in SLIVER_FACTORS if best[0] else ():
         trial, _ = at(target * factor)
         found = (_closed_holes(trial), -float(triangle_quality(trial.vertices, trial.faces).min()))
         if found < best:
