@@ -218,18 +218,32 @@ def renumber_occurrences(step: bytes) -> bytes:
         lambda m: b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('%d'" % next(number) + re.sub(rb"\r?\n", b"", m.group(1)), step)
 
 
-def _mesh_absolute(shape, deflection_mm: float, angular_deflection_deg: float) -> None:
-    """Triangulate the B-rep in place with an absolute chordal deflection (mm)."""
+def _mesh_absolute(shape, deflection_mm: float, angular_deflection_deg: float) -> int:
+    """Triangulate the B-rep in place with an absolute chordal deflection (mm); returns the number
+    of faces BRepMesh left without triangulation.
+
+    BRepMesh leaves a face bare when it cannot mesh it: a sliver a boolean
+    leaves, e.g. a bar's cylinder between its seam and two curves where the
+    split plane and a holder meet it (5.6 um long, area 1.5e-7 mm^2), or a
+    sliver of a countersink's cone. :func:`brep_mesh` fills such a face from
+    the nodes its neighbours gave its edges. (Meshing it again on its own
+    gives its edges nodes of its own, which leaves cracks.)
+    """
+    from OCP.BRep import BRep_Tool
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopLoc import TopLoc_Location
+
     if not deflection_mm > 0:
         raise ValueError(f"deflection_mm must be > 0, got {deflection_mm}")
-    mesher = BRepMesh_IncrementalMesh(shape.wrapped, float(deflection_mm), False,
-                                      math.radians(angular_deflection_deg), True)
-    mesher.Perform()
+    wrapped = getattr(shape, "wrapped", shape)
+    # The constructor meshes the shape (a further Perform() would only check it all again).
+    mesher = BRepMesh_IncrementalMesh(wrapped, float(deflection_mm), False, math.radians(angular_deflection_deg), True)
     if not mesher.IsDone():
         raise StageError("BRepMesh_IncrementalMesh failed")
+    return sum(BRep_Tool.Triangulation_s(f, TopLoc_Location()) is None for f in subshapes(wrapped, TopAbs_FACE))
 
 
-def brep_mesh(shape, return_face_ids: bool = False):
+def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | None = None):
     """(vertices mm, triangles[, B-rep face index of each triangle]) of a meshed B-rep, stitched by its topology.
 
     Each face's triangulation is joined to its neighbours through the nodes
@@ -239,6 +253,11 @@ def brep_mesh(shape, return_face_ids: bool = False):
     merely touch stay separate and a closed result means the B-rep's own
     shell is closed. Call :func:`_mesh_absolute` first. The loops run per face
     and per edge (OCCT hands out one node at a time), not in a hot path.
+
+    A face BRepMesh left bare (a sliver, see :func:`_mesh_absolute`) is, with
+    ``fill_tolerance_mm``, filled with triangles on the nodes its neighbours gave its
+    edges (:func:`_fill_bare_face`), which must lie within ``fill_tolerance_mm`` of its
+    surface; without it, or when it has holes, it raises :class:`StageError`.
     """
     from OCP.BRep import BRep_Tool
     from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_REVERSED
@@ -257,11 +276,15 @@ def brep_mesh(shape, return_face_ids: bool = False):
     face_of: list[np.ndarray] = []
     n_global = 0
     corners: list[np.ndarray] = []  # global ids at the ends of edge polygons (B-rep vertices)
+    bare: list[tuple[int, object]] = []  # faces BRepMesh left without triangles
     for face_index, face in enumerate(subshapes(shape, TopAbs_FACE)):
         loc = TopLoc_Location()
         tri = BRep_Tool.Triangulation_s(face, loc)
         if tri is None:
-            raise StageError("a face has no triangulation: mesh the shape first")
+            if fill_tolerance_mm is None:
+                raise StageError("a face has no triangulation: mesh the shape first")
+            bare.append((face_index, face))
+            continue
         trsf = loc.Transformation()
         xyz = np.array([tri.Node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)])
         local_to_global = np.full(len(xyz), -1, dtype=np.int64)
@@ -311,7 +334,25 @@ def brep_mesh(shape, return_face_ids: bool = False):
             tris = tris[:, ::-1]
         triangles.append(local_to_global[tris])
         face_of.append(np.full(len(tris), face_index))
+    fills = []
+    for face_index, face in bare:  # after all others: their edges have nodes now
+        loop = []
+        for edge, forward in _wire_edges(face):
+            key = edge_ids.FindIndex(edge)
+            if key not in edge_nodes:  # an edge no meshed face shares: its two ends
+                ends_xyz = np.array([BRep_Tool.Pnt_s(v).Coord() for v in _edge_ends(edge)])
+                edge_nodes[key] = np.arange(n_global, n_global + 2)
+                points.append(ends_xyz)
+                n_global += 2
+                corners.append(edge_nodes[key])
+            ids = edge_nodes[key] if forward else edge_nodes[key][::-1]
+            loop.extend(ids[:-1].tolist())
+        fills.append((face_index, face, np.array(loop, dtype=np.int64)))
     vertices = np.vstack(points) if points else np.zeros((0, 3))
+    for face_index, face, loop in fills:
+        tris = _fill_bare_face(face, vertices, loop, float(fill_tolerance_mm))
+        triangles.append(tris)
+        face_of.append(np.full(len(tris), face_index))
     faces_out = np.vstack(triangles) if triangles else np.zeros((0, 3), dtype=np.int64)
     # Edges reached from different faces get their own ids, so one B-rep vertex
     # (where edges meet) can have several: join polygon ends at the same point.
@@ -326,10 +367,98 @@ def brep_mesh(shape, return_face_ids: bool = False):
         faces_out = first[label][faces_out]
     # Fans at sphere poles and slivers on seams collapse to repeated indices: drop them.
     keep = (faces_out[:, 0] != faces_out[:, 1]) & (faces_out[:, 1] != faces_out[:, 2]) & (faces_out[:, 0] != faces_out[:, 2])
+    if fills:
+        # A fill is wound to use each edge it shares with its neighbours the other way round.
+        ids = np.concatenate(face_of)
+        for face_index, _face, _loop in fills:
+            mine = keep & (ids == face_index)
+            if not mine.any():
+                continue
+            directed = faces_out[~mine & keep][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+            own = faces_out[mine][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+            n = len(vertices)
+            others = directed[:, 0] * n + directed[:, 1]
+            same = np.isin(own[:, 0] * n + own[:, 1], others).sum()
+            opposite = np.isin(own[:, 1] * n + own[:, 0], others).sum()
+            if same > opposite:
+                faces_out[mine] = faces_out[mine][:, ::-1]
     if return_face_ids:
         ids = np.concatenate(face_of) if face_of else np.zeros(0, dtype=np.int64)
         return vertices, faces_out[keep], ids[keep]
     return vertices, faces_out[keep]
+
+
+def _wire_edges(face) -> list[tuple[object, bool]]:
+    """The edges of a face's one wire in order, each with True when it runs forwards along it."""
+    from OCP.BRepTools import BRepTools_WireExplorer
+    from OCP.TopAbs import TopAbs_FORWARD, TopAbs_WIRE
+    from OCP.TopoDS import TopoDS
+
+    wires = subshapes(face, TopAbs_WIRE)
+    if len(wires) != 1:
+        raise StageError(f"a face with {len(wires)} wires has no triangulation")
+    out = []
+    explorer = BRepTools_WireExplorer(TopoDS.Wire_s(wires[0]), TopoDS.Face_s(face))
+    while explorer.More():
+        edge = explorer.Current()
+        out.append((edge, explorer.Orientation() == TopAbs_FORWARD))
+        explorer.Next()
+    return out
+
+
+def _edge_ends(edge) -> tuple:
+    from OCP.TopExp import TopExp
+
+    return TopExp.FirstVertex_s(edge), TopExp.LastVertex_s(edge)
+
+
+def _fill_bare_face(face, vertices: np.ndarray, loop: np.ndarray, tolerance_mm: float) -> np.ndarray:
+    """(k, 3) triangles on the boundary loop (global vertex ids) of a face BRepMesh left bare:
+    the loop projected on its mean plane and triangulated (constrained Delaunay, shapely; a fan
+    when that fails). Raises :class:`StageError` when their centroids and edge midpoints lie
+    farther than ``tolerance_mm`` from the face's surface (a large face, not a sliver)."""
+    import shapely
+    from OCP.BRep import BRep_Tool
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Pnt
+
+    loop = loop[np.r_[True, loop[1:] != loop[:-1]]]
+    if len(loop) > 1 and loop[0] == loop[-1]:
+        loop = loop[:-1]
+    if len(loop) < 3:
+        return np.zeros((0, 3), dtype=np.int64)
+    p = vertices[loop]
+    tris = None
+    if len(loop) > 3:
+        # Newell's normal of the loop and a basis of its plane.
+        normal = np.cross(p, np.roll(p, -1, axis=0)).sum(axis=0)
+        normal /= max(float(np.linalg.norm(normal)), 1e-300)
+        u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        xy = np.stack([(p - p[0]) @ u, (p - p[0]) @ np.cross(normal, u)], axis=1)
+        index = {tuple(q): k for k, q in enumerate(xy.tolist())}
+        try:
+            polygon = shapely.Polygon(xy)
+            if polygon.is_valid and len(index) == len(loop):
+                found = [[index[tuple(q)] for q in np.asarray(t.exterior.coords)[:3].tolist()]
+                         for t in shapely.get_parts(shapely.constrained_delaunay_triangles(polygon))]
+                tris = np.array(found, dtype=np.int64).reshape(-1, 3) if found else None
+        except (KeyError, shapely.errors.GEOSException):
+            tris = None
+    if tris is None:
+        k = np.arange(1, len(loop) - 1)
+        tris = np.stack([np.zeros_like(k), k, k + 1], axis=1)
+    q = p[tris]
+    samples = np.concatenate([q.mean(axis=1), 0.5 * (q + np.roll(q, -1, axis=1)).reshape(-1, 3)])
+    surface = BRep_Tool.Surface_s(face)
+    worst = 0.0
+    for point in samples.tolist():  # the few points of a sliver
+        projector = GeomAPI_ProjectPointOnSurf(gp_Pnt(*point), surface)
+        worst = max(worst, float(projector.LowerDistance()) if projector.NbPoints() else float("inf"))
+    if worst > tolerance_mm:
+        raise StageError(f"a face has no triangulation, and filling it from its edges' nodes would leave it "
+                         f"{worst:.3g} mm off its surface (more than {tolerance_mm:g} mm)")
+    return loop[tris]
 
 
 def mesh_deflection(shape) -> float:
@@ -579,7 +708,8 @@ class PartMesh:
     the worst deviation of the mesh from the B-rep (:func:`chordal_deviation`);
     cracks_closed, pinches_flipped and pinches_split: repairs made
     (:func:`close_cracks`, :func:`unpinch`); refinements: times the deflection was halved to get rid
-    of pinched edges no flip could remove.
+    of pinched edges no flip could remove; faces_filled: sliver faces BRepMesh left bare, filled
+    from their edges' nodes (:func:`brep_mesh`).
     """
 
     vertices: np.ndarray
@@ -590,6 +720,7 @@ class PartMesh:
     pinches_flipped: int = 0
     pinches_split: int = 0
     refinements: int = 0
+    faces_filled: int = 0
 
     def facts(self) -> dict:
         return {"triangles": int(len(self.faces)), "vertices": int(len(self.vertices)),
@@ -597,7 +728,7 @@ class PartMesh:
                 "chordal_deviation_mm": round(self.chordal_deviation_mm, 5),
                 "closed_2_manifold": True, "cracks_closed": self.cracks_closed,
                 "pinched_edges_flipped": self.pinches_flipped, "pinched_edges_split": self.pinches_split,
-                "refinements": self.refinements}
+                "refinements": self.refinements, "faces_filled": self.faces_filled}
 
 
 #: How often :func:`part_mesh` halves the deflection to get rid of pinched edges.
@@ -608,7 +739,8 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
               name: str = "part", brep_volume_mm3: float | None = None) -> PartMesh:
     """Tessellate a B-rep into a closed 2-manifold :class:`PartMesh` (absolute deflection, mm).
 
-    The triangles of all faces are stitched through the B-rep's own edges
+    Sliver faces BRepMesh leaves bare are filled from their edges' nodes
+    (:func:`_mesh_absolute`, :func:`brep_mesh`). The triangles of all faces are stitched through the B-rep's own edges
     (:func:`brep_mesh`), not by merging vertices by position, so the check
     sees the shell OCCT built; cracks narrower than the deflection at boolean
     T-junctions are fanned shut (:func:`close_cracks`), edges two sheets share
@@ -639,8 +771,8 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
         if refinement:
             BRepTools.Clean_s(shape.wrapped)
             deflection *= 0.5
-        _mesh_absolute(shape, deflection, angular_deflection_deg)
-        vertices, faces, face_ids = brep_mesh(shape.wrapped, return_face_ids=True)
+        filled = _mesh_absolute(shape, deflection, angular_deflection_deg)
+        vertices, faces, face_ids = brep_mesh(shape.wrapped, return_face_ids=True, fill_tolerance_mm=deflection)
         deviation = chordal_deviation(shape.wrapped, vertices, faces, face_ids)
         closed, _pinched = closed_surface(faces)
         cracks = 0
@@ -674,7 +806,7 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
     allowed = 1.1 * deflection * mesh.area + 1e-3 * brep_volume
     if abs(mesh.volume - brep_volume) > allowed:
         raise StageError(f"{name}: mesh volume {mesh.volume:.1f} mm3 vs B-rep {brep_volume:.1f} mm3")
-    return PartMesh(vertices, faces, deflection, deviation, cracks, flips, splits, refinement)
+    return PartMesh(vertices, faces, deflection, deviation, cracks, flips, splits, refinement, filled)
 
 
 def write_stl(mesh: PartMesh, path: str | os.PathLike) -> Path:

@@ -298,3 +298,38 @@ def test_colour_styles_are_in_a_fixed_order():
     one, two = order_styles(head + a + b + tail), order_styles(head + b_first + tail)
     assert one == two
     assert one.count(b"\n#") == 6 and b"#37);" in one and b"('',0.9,0.7,0.4)" in one
+
+
+DATA = Path(__file__).with_name("data")
+
+
+@pytest.mark.parametrize("name", ["sliver_patch.brep", "cone_patch.brep"])
+def test_sliver_face_brepmesh_leaves_bare_is_filled_from_its_edges(name):
+    """Slivers the split left (the first face of each patch, with its neighbours): on seed 6's
+    bottom part a bar's cylinder between its seam and two ellipses (5.6 um long, area 1.5e-7
+    mm2); on the transradial stump's top part a strip of a countersink's cone (0.005 mm2, two
+    edges). BRepMesh gives them no triangles, which stopped both builds ("a face has no
+    triangulation"). Each is filled on the nodes its neighbours gave its edges: each edge of its
+    triangles is used by exactly one other triangle, the other way round."""
+    from splintcad.brep.occ import from_brep
+    from splintcad.export import _mesh_absolute, brep_mesh
+
+    shape = from_brep((DATA / name).read_bytes())
+    assert _mesh_absolute(shape, 0.05, 30.0) == 1
+    with pytest.raises(StageError, match="no triangulation"):
+        brep_mesh(shape)
+    vertices, faces, face_ids = brep_mesh(shape, return_face_ids=True, fill_tolerance_mm=0.05)
+    sliver = faces[face_ids == 0]
+    assert len(sliver) >= 1
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    keys, counts = np.unique(edges, axis=0, return_counts=True)
+    use = {tuple(k): c for k, c in zip(keys.tolist(), counts.tolist())}
+    assert all(use[tuple(sorted(e))] == 2 for e in sliver[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).tolist())
+    # ... and wound against them: each directed edge of the sliver is matched by its reverse.
+    directed = {tuple(e) for e in faces[face_ids != 0][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).tolist()}
+    own = sliver[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).tolist()
+    assert not any(tuple(e) in directed for e in own)
+    assert any((b, a) in directed for a, b in own)
+    # A tolerance the fill cannot meet is refused, not met by a flat patch.
+    with pytest.raises(StageError, match="off its surface"):
+        brep_mesh(shape, fill_tolerance_mm=1e-12)
