@@ -89,7 +89,7 @@ def export_step(shape_or_parts, path: str | os.PathLike, *, label: str = "splint
     children are the parts themselves (each product's shape is its solid, no
     nameless level between), coloured from ``colours`` (default
     :data:`PART_COLOURS`). The header's originating system names splintcad and
-    its version. The same shapes give the same file: the timestamp is fixed,
+    its version. Edges are written as 3D curves without pcurves. The same shapes give the same file: the timestamp is fixed,
     and the assembly occurrences, which OCCT numbers from a counter that lasts
     as long as the process, are numbered 1, 2, ... in the file.
     """
@@ -163,7 +163,9 @@ def export_step(shape_or_parts, path: str | os.PathLike, *, label: str = "splint
     header.SetDescriptionValue(1, TCollection_HAsciiString(
         f"{label}: {', '.join(n for n, _ in named)} (splintcad {__version__})"))
     Interface_Static.SetCVal_s("write.step.unit", "MM")
-    Interface_Static.SetIVal_s("write.surfacecurve.mode", 1)
+    # Edges as 3D curves only, no pcurves (the 2D curves on each face, which a reader rebuilds): a
+    # third of the file and half the writing time on a splint's thousands of intersection edges.
+    Interface_Static.SetIVal_s("write.surfacecurve.mode", 0)
     writer.Transfer(doc, STEPControl_StepModelType.STEPControl_AsIs)
     path = Path(path)
     with atomic_path(path) as tmp:
