@@ -287,8 +287,12 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
                 raise StageError("a face has no triangulation: mesh the shape first")
             bare.append((face_index, face))
             continue
-        trsf = loc.Transformation()
-        xyz = np.array([tri.Node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)])
+        node = tri.Node
+        if loc.IsIdentity():
+            xyz = np.array([node(i).Coord() for i in range(1, tri.NbNodes() + 1)], float)
+        else:
+            trsf = loc.Transformation()
+            xyz = np.array([node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)], float)
         local_to_global = np.full(len(xyz), -1, dtype=np.int64)
         seam_nodes: list[np.ndarray] = []
         for edge in subshapes(face, TopAbs_EDGE):
@@ -321,7 +325,7 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         # here, so the nodes of the other side are still unmapped: they sit at
         # the same points as the mapped side (to round-off), join them.
         if seam_nodes:
-            mapped = np.flatnonzero(np.isin(np.arange(len(xyz)), np.concatenate(seam_nodes)))
+            mapped = np.unique(np.concatenate(seam_nodes))
             loose = np.flatnonzero(local_to_global < 0)
             if len(loose) and len(mapped):
                 dist, nearest = cKDTree(xyz[mapped]).query(xyz[loose])
@@ -331,7 +335,8 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         local_to_global[inner] = np.arange(n_global, n_global + inner.sum())
         points.append(xyz[inner])
         n_global += int(inner.sum())
-        tris = np.array([tri.Triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)]) - 1
+        triangle = tri.Triangle
+        tris = np.array([triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)], np.int64) - 1
         if face.Orientation() == TopAbs_REVERSED:
             tris = tris[:, ::-1]
         triangles.append(local_to_global[tris])
@@ -657,12 +662,13 @@ def closed_surface(faces: np.ndarray) -> tuple[bool, int]:
     """
     directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
     n = int(directed.max()) + 1 if len(directed) else 1
-    keys, counts = np.unique(directed[:, 0] * n + directed[:, 1], return_counts=True)
-    reverse = directed[:, 1] * n + directed[:, 0]
-    rkeys, rcounts = np.unique(reverse, return_counts=True)
-    closed = len(keys) == len(rkeys) and np.array_equal(keys, rkeys) and np.array_equal(counts, rcounts)
-    undirected = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)[1]
-    return bool(closed), int(np.count_nonzero(undirected > 2))
+    # The directed edges and the reversed ones as the same multiset: equal once sorted.
+    forward = np.sort(directed[:, 0] * n + directed[:, 1])
+    closed = np.array_equal(forward, np.sort(directed[:, 1] * n + directed[:, 0]))
+    undirected = np.sort(np.minimum(directed[:, 0], directed[:, 1]) * n + np.maximum(directed[:, 0], directed[:, 1]))
+    # An edge used more than twice: the same key three places on in the sorted list.
+    pinched = np.unique(undirected[2:][undirected[2:] == undirected[:-2]]) if len(undirected) > 2 else undirected[:0]
+    return bool(closed), int(len(pinched))
 
 
 def close_cracks(vertices: np.ndarray, faces: np.ndarray, max_width_mm: float,

@@ -7,14 +7,17 @@ histogram; ``tradeoff_png``: the design-by-target search.
 
 Views are orthographic projections on the limb frame (axis ``a`` to the
 right; dorsal view: lateral ``e`` up, looking along ``-d``; side view: dorsal
-``d`` up, looking along ``e``), drawn by depth order as 2D polygons and
-lines (painter's algorithm), so the same input gives the same image. PNGs
-carry no software or time stamp.
+``d`` up, looking along ``e``). The preview's triangles are painted far to
+near into one image per view (:func:`raster`, Pillow), the stress view's
+bars drawn as lines by depth order (painter's algorithm); the same input
+gives the same image. PNGs carry no software or
+time stamp.
 """
 
 from __future__ import annotations
 
 import io
+import math
 
 import matplotlib
 
@@ -22,7 +25,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 
 DPI = 100
 SKIN = np.array([0.82, 0.80, 0.78])
@@ -44,9 +47,9 @@ def view_bases(axis: np.ndarray, dorsal: np.ndarray) -> dict[str, np.ndarray]:
     return {"dorsal view": np.stack([a, e, d]), "side view": np.stack([a, d, -e])}
 
 
-def _finish(ax, points2d: np.ndarray, title: str) -> None:
+def _finish(ax, points2d: np.ndarray, title: str, pad: float | None = None) -> None:
     lo, hi = points2d.min(axis=0), points2d.max(axis=0)
-    pad = 0.05 * float((hi - lo).max())
+    pad = 0.05 * float((hi - lo).max()) if pad is None else pad
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
@@ -55,23 +58,26 @@ def _finish(ax, points2d: np.ndarray, title: str) -> None:
     ax.tick_params(labelsize=7)
 
 
+#: Pixels across a preview view (along the limb axis); drawn smoothed to the axes' size.
+RASTER_WIDTH_PX = 900
+
+
 def preview_png(skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "") -> bytes:
     """The parts (``{name: trimesh}``) on the skin (trimesh or None), dorsal and side views."""
     bases = view_bases(axis, dorsal)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), layout="constrained")
+    meshes = ([(skin.vertices, skin.faces, SKIN)] if skin is not None else []) + \
+             [(m.vertices, m.faces, PART_COLOURS.get(k, np.array([0.5, 0.7, 0.4]))) for k, m in parts.items()]
+    # one depth test over all meshes together, so parts hide the skin behind them
+    verts = np.vstack([np.asarray(v, float) for v, _, _ in meshes])
+    offsets = np.cumsum([0] + [len(v) for v, _, _ in meshes])
+    faces = np.vstack([np.asarray(f) + o for (_, f, _), o in zip(meshes, offsets)])
+    colours = np.vstack([np.repeat(c[None, :], len(f), axis=0) for _, f, c in meshes])
+    part_pts = np.vstack([np.asarray(m.vertices) for m in parts.values()]) if parts else verts
     for ax, (name, basis) in zip(axes, bases.items()):
-        pts = []
-        meshes = ([(skin.vertices, skin.faces, SKIN)] if skin is not None else []) + \
-                 [(m.vertices, m.faces, PART_COLOURS.get(k, np.array([0.5, 0.7, 0.4]))) for k, m in parts.items()]
-        # one painter's pass over all meshes together, so parts hide the skin behind them
-        verts = np.vstack([np.asarray(v, float) for v, _, _ in meshes])
-        offsets = np.cumsum([0] + [len(v) for v, _, _ in meshes])
-        faces = np.vstack([np.asarray(f) + o for (_, f, _), o in zip(meshes, offsets)])
-        colours = np.vstack([np.repeat(c[None, :], len(f), axis=0) for _, f, c in meshes])
-        _draw_colours(ax, verts, faces, basis, colours)
-        part_pts = np.vstack([np.asarray(m.vertices) for m in parts.values()]) if parts else verts
-        pts.append(part_pts @ basis[:2].T)
-        _finish(ax, np.vstack(pts), name)
+        lo, hi = _limits(part_pts @ basis[:2].T)
+        _draw_colours(ax, verts, faces, basis, colours, lo, hi)
+        _finish(ax, np.stack([lo, hi]), name, pad=0.0)
     fig.suptitle(title or "parts on the skin", fontsize=11)
     for label, c in PART_COLOURS.items():
         if label in parts:
@@ -81,18 +87,51 @@ def preview_png(skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: 
     return _png(fig)
 
 
-def _draw_colours(ax, vertices, faces, basis, colours) -> None:
+def _limits(points2d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A view's extent (mm): the points' box grown by 5 % of its larger side."""
+    lo, hi = points2d.min(axis=0), points2d.max(axis=0)
+    pad = 0.05 * float((hi - lo).max())
+    return lo - pad, hi + pad
+
+
+def _draw_colours(ax, vertices, faces, basis, colours, lo, hi) -> None:
+    """The triangles seen along ``basis``, flat-shaded by their slant, as one image over lo..hi (mm)."""
     p = vertices @ basis.T
     tri = p[faces]
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(normals, axis=1)
-    ok = normals[:, 2] > 0  # closed, outward-wound meshes: only faces towards the viewer show
-    tri, normals, norm, colours = tri[ok], normals[ok], norm[ok], colours[ok]
-    shade = (0.35 + 0.65 * normals[:, 2] / norm)[:, None] * colours
-    order = np.argsort(tri[:, :, 2].mean(axis=1), kind="stable")
-    # no antialiasing: neighbouring triangles then leave no seams, and edges need not be drawn
-    ax.add_collection(PolyCollection(tri[order, :, :2], facecolors=shade[order], edgecolors="none",
-                                     antialiaseds=False))
+    ok = (normals[:, 2] > 0) & (norm > 0)  # closed, outward-wound meshes: only faces towards the viewer show
+    shade = (0.35 + 0.65 * normals[ok, 2] / norm[ok])[:, None] * colours[ok]
+    image = raster(p, faces[ok], shade, lo, hi)
+    top = lo[1] + image.shape[0] * (hi[0] - lo[0]) / image.shape[1]
+    ax.imshow(image, extent=(lo[0], hi[0], lo[1], top), origin="lower", interpolation="antialiased")
+
+
+def raster(p: np.ndarray, faces: np.ndarray, colours: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+           width_px: int = RASTER_WIDTH_PX) -> np.ndarray:
+    """(h, w, 4) RGBA image (uint8; transparent where no triangle is; row 0 at ``lo[1]``) of the
+    triangles ``faces`` over the points ``p`` ((n, 3): screen x and y in mm, then depth, larger
+    nearer), each filled with its colour ((m, 3), 0..1), over the box lo..hi (mm).
+
+    Painter's algorithm: far to near (stable in depth), each triangle filled by Pillow's polygon
+    fill (C; a bare call per triangle, far cheaper than one matplotlib path each); no antialiasing,
+    so neighbouring triangles leave no seams.
+    """
+    from PIL import Image, ImageDraw
+
+    scale = width_px / float(hi[0] - lo[0])
+    w, h = int(width_px), max(1, int(math.ceil(float(hi[1] - lo[1]) * scale)))
+    xy = (p[:, :2] - lo) * scale
+    xy[:, 1] = h - xy[:, 1]  # image rows run downwards
+    order = np.argsort(p[faces, 2].mean(axis=1), kind="stable")
+    corners = xy[faces[order]].reshape(-1, 6).tolist()
+    fills = [(*c, 255) for c in np.clip(np.rint(255 * colours[order]), 0, 255).astype(int).tolist()]
+    image = Image.new("RGBA", (w, h), (0, 0, 0, 0))
+    draw = ImageDraw.Draw(image)
+    polygon = draw.polygon
+    for q, c in zip(corners, fills):  # Pillow fills one polygon per call
+        polygon(q, fill=c)
+    return np.asarray(image)[::-1]
 
 
 def stress_png(nodes: np.ndarray, bars: np.ndarray, stress_mpa: np.ndarray, axis: np.ndarray, dorsal: np.ndarray,

@@ -64,12 +64,18 @@ class Bed:
 
 def overhang_fraction(mesh: trimesh.Trimesh, down: np.ndarray) -> float:
     """Share of the surface area facing down within ``OVERHANG_DEG`` of ``down`` (off the bed)."""
+    return _overhang(np.asarray(mesh.vertices), np.asarray(mesh.faces), np.asarray(mesh.face_normals),
+                     np.asarray(mesh.area_faces), down)
+
+
+def _overhang(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, area: np.ndarray,
+              down: np.ndarray) -> float:
+    """:func:`overhang_fraction` on plain arrays (trimesh hashes its arrays on every cached access)."""
     down = np.asarray(down, float) / np.linalg.norm(down)
-    height = -(mesh.vertices @ down)
+    height = -(vertices @ down)
     low = height.min()
-    on_bed = np.all(height[mesh.faces] <= low + BED_CONTACT_MM, axis=1)
-    facing = mesh.face_normals @ down > np.cos(np.radians(OVERHANG_DEG))
-    area = mesh.area_faces
+    on_bed = (height <= low + BED_CONTACT_MM)[faces].all(axis=1)
+    facing = normals @ down > np.cos(np.radians(OVERHANG_DEG))
     return float(area[facing & ~on_bed].sum() / area.sum())
 
 
@@ -80,7 +86,11 @@ def rotation_down(down: np.ndarray) -> np.ndarray:
 
 def footprint(mesh: trimesh.Trimesh, rotation: np.ndarray) -> tuple[float, float, float]:
     """(length, width, height) of the part turned by ``rotation``: smallest bed rectangle, mm."""
-    v = trimesh.transform_points(mesh.convex_hull.vertices, rotation)
+    return _footprint(np.asarray(mesh.convex_hull.vertices), rotation)
+
+
+def _footprint(hull_vertices: np.ndarray, rotation: np.ndarray) -> tuple[float, float, float]:
+    v = trimesh.transform_points(hull_vertices, rotation)
     _, rect = trimesh.bounds.oriented_bounds_2D(v[:, :2])
     length, width = sorted((float(rect[0]), float(rect[1])), reverse=True)
     return length, width, float(np.ptp(v[:, 2]))
@@ -113,11 +123,14 @@ def orient(mesh: trimesh.Trimesh, split_down: np.ndarray | None, bed: Bed = Bed(
     candidates = [(d, False) for axis in vt for d in (axis, -axis)]
     if split_down is not None:
         candidates.insert(0, (np.asarray(split_down, float) / np.linalg.norm(split_down), True))
+    arrays = (np.asarray(mesh.vertices), np.asarray(mesh.faces), np.asarray(mesh.face_normals),
+              np.asarray(mesh.area_faces))
+    hull = np.asarray(mesh.convex_hull.vertices)
     scored = []
     for d, is_split in candidates:
         rot = rotation_down(d)
-        size = footprint(mesh, rot)
-        scored.append(Orientation(d, rot, overhang_fraction(mesh, d), size, fits(size, bed), is_split))
+        size = _footprint(hull, rot)
+        scored.append(Orientation(d, rot, _overhang(*arrays, d), size, fits(size, bed), is_split))
     steady = [o for o in scored if o.size_mm[2] <= o.size_mm[1]] or scored
     best = min(steady, key=lambda o: (not o.fits_bed, o.overhang_fraction))
     first = scored[0]

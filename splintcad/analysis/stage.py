@@ -11,7 +11,6 @@ print plan of each part; and queues ``preview.png``, ``stress.png``,
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -56,12 +55,12 @@ def holder_links(lattice, splint, node_radius_mm: float) -> tuple[np.ndarray, ..
 
 
 def part_meshes(splint) -> dict[str, trimesh.Trimesh]:
-    """The parts tessellated exactly as their STL files will be (same deflection), as meshes."""
+    """The parts tessellated exactly as their STL files hold them (the same checked meshes, which the
+    STL writers reuse; coordinates rounded to float32 as in the file), as meshes."""
     out = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for p in splint.parts:
-            path = splint.export_stl(p.label, Path(tmp) / f"{p.label}.stl")
-            out[p.label] = trimesh.load(path, force="mesh", process=False)
+    for p in splint.parts:
+        m = splint.mesh(p.label)
+        out[p.label] = trimesh.Trimesh(np.asarray(m.vertices, np.float32).astype(float), m.faces, process=False)
     return out
 
 
