@@ -36,6 +36,25 @@ def test_pictures_are_deterministic_and_sized():
     assert png_size(holes) == (700, 400)
 
 
+def test_raster_paints_the_nearest_triangle_in_front():
+    """Two overlapping triangles: where both cover a pixel the nearer one's colour shows (whatever
+    their order), elsewhere each its own, and outside them the image is transparent."""
+    from splintcad.analysis.pictures import raster
+
+    p = np.array([[0, 0, 1.0], [10, 0, 1.0], [0, 10, 1.0],  # far, red
+                  [2, 2, 5.0], [12, 2, 5.0], [2, 12, 5.0]])  # near, blue
+    colours = np.array([[1.0, 0, 0], [0, 0, 1.0]])
+    lo, hi = np.array([0.0, 0.0]), np.array([12.0, 12.0])
+    for order in ([0, 1], [1, 0]):
+        faces = np.array([[0, 1, 2], [3, 4, 5]])[order]
+        img = raster(p, faces, colours[order], lo, hi, width_px=120)
+        assert img.shape == (120, 120, 4)
+        at = lambda x, y: tuple(img[int(y * 10), int(x * 10)])  # noqa: E731 (row 0 at y = 0)
+        assert at(4, 4) == (0, 0, 255, 255)  # both: the near one
+        assert at(1, 1) == (255, 0, 0, 255)  # the far one alone
+        assert at(9, 9)[3] == 0 and at(11.5, 0.5)[3] == 0
+
+
 @pytest.mark.slow
 def test_example_build_writes_the_analysis(cached_build):
     result = cached_build("example")
