@@ -39,7 +39,7 @@ from .mesh.landmarks import Landmarks, find_landmarks
 from .mesh.scan import LIMB_LENGTH_RANGE_MM, ScanRepair, load_scan, prepare_scan
 from .mesh.trim import RegionPlan, plan_limb_region, thumb_gap_mm, trim
 from .params import DesignParams
-from .parts.skin import lift_lattice
+from .parts.skin import clear_lattice
 from .parts.splint import Splint, make_splint, splint_summary
 from .progress import report as report_progress
 from .synthetic import forearm
@@ -222,10 +222,12 @@ def stage_clearance(state: BuildState) -> dict:
     p = state.params
     bar_radius = p.bar_radius_mm if state.bar_radii is None else state.bar_radii
     node_radius = p.node_radius if state.node_radii is None else state.node_radii
-    state.lattice, lift = lift_lattice(state.lattice, state.scan, bar_radius, node_radius, p.clearance_mm)
-    facts = lift.as_dict()
-    facts["summary"] = (f"{lift.lifted_nodes} nodes lifted (at most {lift.max_lift_mm:.2f} mm): bars and nodes "
-                        f"{lift.before_mm:+.2f} -> {lift.after_mm:+.2f} mm from the skin")
+    done = clear_lattice(state.lattice, state.scan, bar_radius, node_radius, p.clearance_mm)
+    state.lattice, state.bar_radii, state.node_radii = done.lattice, done.bar_radii, done.node_radii
+    lift, facts = done.lift, dict(done.facts)
+    facts["summary"] = (f"{done.flips} bars flipped, {lift.lifted_nodes} nodes lifted (at most {lift.max_lift_mm:.2f} "
+                        f"mm): bars and nodes {lift.before_mm:+.2f} -> {lift.after_mm:+.2f} mm from the skin, "
+                        f"{facts['closed_holes_after']} closed holes, q_min {facts['q_min_after']:.3f}")
     return facts
 
 
