@@ -100,18 +100,48 @@ def test_pcurves_are_within_the_fit_error_on_and_between_their_samples():
     assert 2 < _fit(near_pole, 2.2, 4.0, sph, -np.pi)[0].NbKnots() <= 2 ** MAX_SPAN_SPLITS + 1
 
 
-def test_bars_of_different_radius_are_left_to_the_fuse():
+@pytest.mark.parametrize("ratio", [0.6, 0.8, 1.25, 1.6])
+def test_hubs_with_bars_of_different_radii_are_built_directly(ratio):
+    """Every fifth bar ``ratio`` x as thick as the others (as a rim band is): each node where radii
+    differ is built directly (its bar-bar curves quartics), closed with its cut disks one valid
+    solid with the volume of OCCT's fuse of its primitives; the whole lattice needs no fuse and
+    matches the mesh union."""
     lattice = cylinder_lattice(4, 3, 13.0, 40.0)
     radius = np.full(len(lattice.edges), 2.0)
-    radius[0] = 2.4
+    radius[::5] = 2.0 * ratio
     bars = prepare_bars(lattice, radius)
     cut = hub_plan.plan_cuts(bars)
-    with pytest.raises(NotDirect, match="radius"):
-        hubs._direct_hub(bars, int(bars.edges[0, 0]), cut)
-    res = build_solid(bars, method="hubs", workers=1)  # the two nodes of bar 0 are fused, the rest direct
-    assert res.valid and res.solids == 1 and abs(res.volume_error) < 0.01
-    assert "built directly" in res.method and not res.attempts
-    assert res.route["direct_hubs"] == len(bars.nodes) - 2
+    workers.install_bars(bars)
+    mixed = [v for v in range(len(bars.nodes)) if np.ptp(bars.bar_radius[(bars.edges == v).any(axis=1)]) > 0]
+    assert len(mixed) >= 6
+    for node in mixed:
+        body = _closed_hub(bars, node, cut)
+        fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, None)).volume_mm3
+        assert occ.is_valid(body), node
+        assert occ.volume_and_centre(body)[0] == pytest.approx(fused_vol, rel=1e-6), node
+    res = build_solid(bars, method="hubs", workers=1)
+    assert res.valid and res.solids == 1 and not res.attempts
+    assert res.route["direct_hubs"] == len(bars.nodes)
+    assert abs(res.volume_error) < mesh_check.VOLUME_TOLERANCE
+
+
+def test_a_thin_bar_whose_patch_on_a_thick_one_leaves_the_sphere_is_left_to_the_fuse():
+    """A bar a third as thick as its neighbour, 20 degrees from it: where it enters the thick bar's
+    cylinder (a closed patch) lies outside the node sphere, so the thick bar's face would have a hole
+    there. hub_faces refuses the node and the fuse builds it."""
+    c20, s20 = np.cos(np.radians(20.0)), np.sin(np.radians(20.0))
+    nodes = np.array([[0.0, 0, 0], [20.0, 0, 0], [20 * c20, 20 * s20, 0], [-14.0, -14.0, 0]])
+    edges = np.array([[0, 1], [0, 2], [0, 3]])
+    bars = BarSet(nodes, edges, np.array([3.0, 1.0, 3.0]), np.array([3.75, 3.75, 1.25, 3.75]),
+                  tuple((i,) for i in range(4)))
+    cut = hub_plan.plan_cuts(bars)
+    assert not np.isnan(cut).any()
+    with pytest.raises(NotDirect, match="patch"):
+        hubs._direct_hub(bars, 0, cut)
+    res = build_solid(bars, method="hubs", workers=1)
+    assert res.valid and res.solids == 1 and not res.attempts
+    assert res.route["direct_hubs"] == len(bars.nodes) - 1
+    assert abs(res.volume_error) < mesh_check.VOLUME_TOLERANCE
 
 
 def test_direct_hubs_are_deterministic():

@@ -51,7 +51,7 @@ class HubRegion:
         centre: (3,) the node, mm.
         radius: the sphere's radius, mm.
         out: (m, 3) unit directions of the hub's bars, away from the node.
-        bar_radius: the bars' radius, mm.
+        bar_radius: the bars' radius, or each bar's, mm.
         plane_normal, plane_offset: (m, 3) and (m,): piece k is the part of its
             cylinder (axis through ``centre`` along ``out[k]``) beyond the node
             and where ``plane_normal[k] . x < plane_offset[k]`` (its cut, or for a
@@ -61,7 +61,7 @@ class HubRegion:
     centre: np.ndarray
     radius: float
     out: np.ndarray
-    bar_radius: float
+    bar_radius: float | np.ndarray
     plane_normal: np.ndarray
     plane_offset: np.ndarray
 

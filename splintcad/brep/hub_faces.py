@@ -1,10 +1,11 @@
 """Boolean-free node hubs: a hub's faces built from closed-form intersection curves.
 
 A node hub (see :mod:`splintcad.brep.hubs`) is a sphere of radius R at the node
-centre c and m bar pieces of one radius r, each a cylinder whose axis runs
-through c. For that case every curve of the fused surface is known exactly, so
-the faces can be built directly instead of asking a boolean to find them (an OCCT
-fuse spends most of its time intersecting and classifying what is known here).
+centre c and m bar pieces of radii r_k < R, each a cylinder whose axis runs
+through c. For that case every curve of the fused surface is known exactly (or,
+between bars of different radii, as the root of a quadratic), so the faces can
+be built directly instead of asking a boolean to find them (an OCCT fuse spends
+most of its time intersecting and classifying what is known here).
 
 The geometry. Let a_k be bar k's outward unit direction and measure a point of
 its cylinder by its angle u (about the bar's axis, from its seam direction) and
@@ -25,6 +26,18 @@ h = c_j cos(u - u_j) and c_j cos(u - u_j) = c_l cos(u - u_l), in closed form.
 The sphere's faces are what the circle arcs leave: the sphere minus the caps
 x . a_k > h around the bars, bounded by loops of those same arcs.
 
+Bars of different radii (a rim band's thicker bars) change three things: each
+bar has its own h_k = sqrt(R^2 - r_k^2); bar j's bump on bar k is the upper root
+w of a quadratic (``_Hub._bump``), not planar, so bar j and bar k meet in a
+quartic curve, made a B-spline 3D curve through exact points (parameter: the
+thinner bar's angle, on which it has no vertical tangent) with fitted pcurves on
+both; and the breakpoints are found the other way round: a bump meets the
+sphere's circle where the sphere meets both cap planes x . a_k = h_k and
+x . a_j = h_j (closed form), two bumps cross where sampled differences change
+sign, refined by bisection (``_Hub._breaks_mixed``). A thinner bar meets a
+thicker bar's cylinder in a closed patch; where that patch's lower edge lies
+outside the sphere the thicker bar's face would have a hole: refused.
+
 Every edge is made once and shared by its two faces, with a parameter curve
 (pcurve) on each: exact lines for the circles on their own cylinder and the
 seams; elsewhere B-splines fitted to ``FIT_ERROR_MM`` (checked between the
@@ -40,9 +53,9 @@ plain region of the sphere's parameter plane (outer loop counter-clockwise,
 holes clockwise). Where it cannot (bars on one side only, as at a lattice
 corner), one pole sits amid the bars and the seam's stretches through a face
 become edges (a meridian arc used twice) and a pole inside a face a degenerate
-edge, as OCCT's own spheres have. Bars of different radii at one node, and
-the rare configuration this module cannot build (a pcurve that will not fit,
-an arc shared inconsistently), raise :class:`NotDirect`; the caller fuses those
+edge, as OCCT's own spheres have. The rare configuration this module cannot
+build (a pcurve that will not fit, an arc shared inconsistently, a thin bar's
+patch leaving the sphere) raises :class:`NotDirect`; the caller fuses those
 hubs with a boolean instead.
 
 The caller (``hubs.fuse_hubs``) checks the whole solid (BRepCheck, solid count,
@@ -56,12 +69,19 @@ from math import comb
 import numpy as np
 from OCP.BRep import BRep_Builder
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge
-from OCP.Geom import Geom_Circle, Geom_CylindricalSurface, Geom_Ellipse, Geom_Line, Geom_SphericalSurface
+from OCP.Geom import (
+    Geom_BSplineCurve,
+    Geom_Circle,
+    Geom_CylindricalSurface,
+    Geom_Ellipse,
+    Geom_Line,
+    Geom_SphericalSurface,
+)
 from OCP.Geom2d import Geom2d_BSplineCurve, Geom2d_Line
 from OCP.Geom2dAPI import Geom2dAPI_PointsToBSpline
 from OCP.GeomAbs import GeomAbs_C2
 from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Dir2d, gp_Elips, gp_Lin, gp_Pnt, gp_Pnt2d
-from OCP.TColgp import TColgp_Array1OfPnt2d
+from OCP.TColgp import TColgp_Array1OfPnt, TColgp_Array1OfPnt2d
 from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal
 from OCP.TopAbs import TopAbs_FORWARD, TopAbs_REVERSED
 from OCP.TopLoc import TopLoc_Location
@@ -103,13 +123,14 @@ def _dir(x: np.ndarray) -> gp_Dir:
 # --------------------------------------------------------------------------
 # the envelope on every bar (numpy, no OCCT)
 # --------------------------------------------------------------------------
-def bumps(a: np.ndarray, x: np.ndarray, y: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-    """(m, m) heights c[k, j] = r cot(theta_kj / 2) and angles u[k, j] of bar j's ellipse on bar k."""
+def bumps(a: np.ndarray, x: np.ndarray, y: np.ndarray, r: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(m, m) heights c[k, j] = r_k cot(theta_kj / 2) and angles u[k, j] of bar j's ellipse on bar k
+    (``r`` one radius or each bar's; c is the ellipse's height only where r_j = r_k)."""
     cos = np.clip(a @ a.T, -1.0, 1.0)
     np.fill_diagonal(cos, -1.0)  # a bar has no bump on itself
     if (cos > 1.0 - 1e-9).any():
         raise NotDirect("two bars at the node are parallel")
-    c = r * np.sqrt((1.0 + cos) / (1.0 - cos))
+    c = np.asarray(r, float)[..., None] * np.sqrt((1.0 + cos) / (1.0 - cos))
     u = np.arctan2(y @ a.T, x @ a.T)
     return c, u
 
@@ -139,12 +160,19 @@ def _pieces(h: float, c: np.ndarray, uj: np.ndarray, extra: np.ndarray) -> list[
     bb = c[j] * np.sin(uj[j]) - c[l] * np.sin(uj[l])
     root = np.arctan2(-aa, bb)
     cand += [root, root + np.pi]
-    u = np.unique(np.mod(np.concatenate(cand), _TWO_PI))
+    return _merged_pieces(np.concatenate(cand), extra, lambda mid: envelope_value(mid, h, c, uj))
+
+
+def _merged_pieces(cand: np.ndarray, extra: np.ndarray, value) -> list[tuple[float, float, int]]:
+    """The envelope's pieces (u0, u1, which) between the candidate breakpoints ``cand`` (radians),
+    each piece what is highest at its middle (``value(u)``: (len(u), m + 1) heights, column 0 the
+    sphere's), neighbours on the same surface merged except at 0 and the ``extra`` angles."""
+    u = np.unique(np.mod(cand, _TWO_PI))
     u = np.append(u, _TWO_PI)
     u = u[np.concatenate([[True], np.diff(u) > 1e-12])]
     u[-1] = _TWO_PI
     mid = 0.5 * (u[:-1] + u[1:])
-    which = np.argmax(envelope_value(mid, h, c, uj), axis=1) - 1  # -1 is the sphere (_H)
+    which = np.argmax(value(mid), axis=1) - 1  # -1 is the sphere (_H)
     must = np.zeros(len(u) - 1, bool)  # breaks that stay even between equal pieces
     must[0] = True
     for x in np.mod(np.asarray(extra, float), _TWO_PI):
@@ -413,7 +441,47 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
             else _fit(curves[i], t0[i], t1[i], surfs[i], uv_all[i, 0, 0] - 1e-9) for i in range(len(curves))]
 
 
-def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
+class _Sampled:
+    """A curve known by its points (``points(t)``: (len(t), 3) mm) and an OCCT curve fitted to them."""
+
+    def __init__(self, points, geom):
+        self.points, self.geom = points, geom
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        return self.points(t)
+
+
+def _fit_3d(points, t0: float, t1: float) -> Geom_BSplineCurve:
+    """A 3D B-spline of degree 8 within ``FIT_ERROR_MM`` of ``points(t)`` (t0..t1, checked on and
+    between its samples), parameter t: Bezier spans, a span that misses halved up to
+    ``MAX_SPAN_SPLITS`` times (as :func:`_fit` does for pcurves)."""
+    spans = []
+
+    def span(a: float, b: float, splits: int) -> bool:
+        poles, err = _bezier_poles(points(np.linspace(a, b, 33)))
+        if float(err.max()) <= FIT_ERROR_MM:
+            spans.append((poles, a, b))
+            return True
+        if splits == MAX_SPAN_SPLITS:
+            return False
+        m = 0.5 * (a + b)
+        return span(a, m, splits + 1) and span(m, b, splits + 1)
+
+    if not span(t0, t1, 0):
+        raise NotDirect("a bar-bar curve does not fit")
+    poles = np.vstack([spans[0][0]] + [p[1:] for p, _, _ in spans[1:]])
+    arr = TColgp_Array1OfPnt(1, len(poles))
+    for i, (x, y, z) in enumerate(poles.tolist(), start=1):
+        arr.SetValue(i, gp_Pnt(x, y, z))
+    n = len(spans) + 1
+    knots, mults = TColStd_Array1OfReal(1, n), TColStd_Array1OfInteger(1, n)
+    for i, t in enumerate([spans[0][1]] + [b for _, _, b in spans], start=1):
+        knots.SetValue(i, t)
+        mults.SetValue(i, BEZIER_DEGREE + 1 if i in (1, n) else BEZIER_DEGREE)
+    return Geom_BSplineCurve(arr, knots, mults, BEZIER_DEGREE)
+
+
+def _sphere_frame(a: np.ndarray, cos_alpha: float | np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
     """Pole and seam directions of the node's sphere, and whether the seam lies inside the caps.
 
     Candidate poles: the bars' directions, the mid-directions of pairs of bars
@@ -432,7 +500,7 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float) -> tuple[tuple[np.ndarray, np
     poles = np.vstack([a, a[i] + a[j], a.sum(axis=0)[None, :]])
     norm = np.linalg.norm(poles, axis=1)
     poles = poles[norm > 1e-6] / norm[norm > 1e-6, None]
-    poles = poles[(poles @ a.T).max(axis=1) > cos_alpha]  # the north pole must be inside a cap (a bar's own is)
+    poles = poles[(poles @ a.T - cos_alpha).max(axis=1) > 0]  # the north pole must be inside a cap (a bar's own is)
     # Angular distance of either pole from the nearest cap circle; candidates farthest first.
     za = poles @ a.T
     gap = np.abs(np.arccos(np.clip(np.stack([za, -za]), -1.0, 1.0)) - np.arccos(cos_alpha)).min(axis=(0, 2))
@@ -461,7 +529,7 @@ def _seams(poles: np.ndarray, a: np.ndarray, cos_alpha: float) -> tuple[np.ndarr
     rim = np.cos(phi)[None, :, None] * e1[:, None, :] + np.sin(phi)[None, :, None] * e2[:, None, :]  # (p, 36, 3)
     pts = (np.cos(theta)[None, None, :, None] * poles[:, None, None, :]
            + np.sin(theta)[None, None, :, None] * rim[:, :, None, :])  # (p, 36, 37, 3) seam half-circles
-    depth = (pts @ a.T).max(axis=3).min(axis=2) - cos_alpha  # (p, 36) worst point of each seam
+    depth = (pts @ a.T - cos_alpha).max(axis=3).min(axis=2)  # (p, 36) worst point of each seam
     k = np.argmax(depth, axis=1)
     return rim, k, depth[np.arange(len(poles)), k] >= POLE_MARGIN
 
@@ -552,7 +620,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
 
     Args:
         centre: (3,) node centre, mm.
-        node_radius: sphere radius R, mm; bar_radius: the bars' radius r < R, mm.
+        node_radius: sphere radius R, mm; bar_radius: the bars' radius r < R, or (m,) each bar's, mm.
         d, seam: (m, 3) each bar's axis direction and seam direction (the bar's
             frame, shared with the hub at its other end).
         sign: (m,) +1 where the bar points away from this node, -1 where towards.
@@ -573,7 +641,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     centre = np.asarray(centre, float)
     origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
     tilt = np.zeros((len(d), 2)) if tilt is None else np.asarray(tilt, float)
-    hub = _Hub(centre, float(node_radius), float(bar_radius), d, seam, sign, v_cut, origin, tilt)
+    hub = _Hub(centre, float(node_radius), bar_radius, d, seam, sign, v_cut, origin, tilt)
     bottoms, arcs = hub.envelope_edges()
     faces, cuts = hub.bar_faces(bottoms)
     return faces + hub.sphere_faces(arcs), cuts
@@ -583,25 +651,34 @@ class _Hub:
     """One hub's geometry (numpy) and its shared vertices and edges (OCCT), built in steps."""
 
     def __init__(self, c, big_r, r, d, seam, sign, v_cut, origin, tilt):
-        if not r < big_r:
+        self.m = len(d)
+        r = np.broadcast_to(np.asarray(r, float), (self.m,)).copy()
+        if not (r < big_r).all():
             raise NotDirect("the node sphere is not larger than its bars")
         self.c, self.big_r, self.r, self.d, self.seam, self.sign, self.v_cut = c, big_r, r, d, seam, sign, v_cut
-        self.m = len(d)
+        self.mixed = bool(np.ptp(r) > 0)  # bars of different radii: quartic bar-bar curves, numeric breaks
         self.a = sign[:, None] * d  # outward directions
         self.y = np.cross(d, seam)
-        self.h = float(np.sqrt(big_r ** 2 - r ** 2))
+        self.h = np.sqrt(big_r ** 2 - r ** 2)  # per bar: where its cylinder leaves the sphere
         self.tilt = tilt
         # A cut plane (through the axis at v_cut, tilted by alpha) is |v_cut| cos(alpha) from the centre.
         if np.any(sign * v_cut * r / np.sqrt(r ** 2 + (tilt ** 2).sum(axis=1)) <= big_r):
             raise NotDirect("a cut lies inside the node sphere")
         self.cb, self.ub = bumps(self.a, seam, self.y, r)
+        self.cos = np.clip(self.a @ self.a.T, -1.0, 1.0)
+        self.sin = np.sqrt(1.0 - self.cos ** 2)
+        np.fill_diagonal(self.sin, 1.0)  # a bar has no bump on itself (masked in _bump)
         (z, x), self.clear = _sphere_frame(self.a, self.h / big_r)
         self.sph = _Surface(c, x, z, big_r, sphere=True)
-        self.surfaces = [_Surface(origin[k], seam[k], d[k], r, sphere=False) for k in range(self.m)]
+        self.surfaces = [_Surface(origin[k], seam[k], d[k], r[k], sphere=False) for k in range(self.m)]
         self.v0 = np.einsum("ij,ij->i", origin - c, d)  # a surface's v is the distance along d from c, minus v0
         self.hb = _HubBuilder()
         extra, self.seam_breaks = self._breaks()
-        self.pieces = [_pieces(self.h, self.cb[k], self.ub[k], np.array(extra[k])) for k in range(self.m)]
+        if self.mixed:
+            self.pieces = [_merged_pieces(self._breaks_mixed(k, np.array(extra[k])), np.array(extra[k]),
+                                          lambda u, k=k: self.candidates(k, u)) for k in range(self.m)]
+        else:
+            self.pieces = [_pieces(self.h[0], self.cb[k], self.ub[k], np.array(extra[k])) for k in range(self.m)]
         u = np.linspace(0, _TWO_PI, 64)
         if any((self.envelope(k, u) >= sign[k] * self.cut_at(k, u)).any() for k in range(self.m)):
             raise NotDirect("a cut disk is not clear of the other bars")
@@ -609,15 +686,110 @@ class _Hub:
 
     def point(self, k: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Points of bar k's cylinder at angles u and outward distances w."""
-        return self.c + w[:, None] * self.a[k] + self.r * (np.cos(u)[:, None] * self.seam[k]
-                                                           + np.sin(u)[:, None] * self.y[k])
+        return self.c + w[:, None] * self.a[k] + self.r[k] * (np.cos(u)[:, None] * self.seam[k]
+                                                              + np.sin(u)[:, None] * self.y[k])
 
     def cut_at(self, k: int, u: np.ndarray) -> np.ndarray:
         """Where bar k's cut meets its cylinder at angles u: mm along d from the centre."""
         return self.v_cut[k] + self.tilt[k, 0] * np.cos(u) + self.tilt[k, 1] * np.sin(u)
 
     def envelope(self, k: int, u) -> np.ndarray:
-        return envelope_value(np.atleast_1d(u), self.h, self.cb[k], self.ub[k]).max(axis=1)
+        return self.candidates(k, np.atleast_1d(u)).max(axis=1)
+
+    def candidates(self, k: int, u: np.ndarray) -> np.ndarray:
+        """(len(u), m + 1) the heights bar k's envelope takes the largest of at angles u: column 0 the
+        sphere's h_k, then every bar's bump (-inf where it has none)."""
+        if not self.mixed:
+            return envelope_value(u, self.h[k], self.cb[k], self.ub[k])
+        j = np.arange(self.m)
+        bump = self._bump(k, np.broadcast_to(j, (len(u), self.m)), u[:, None])
+        return np.hstack([np.full((len(u), 1), self.h[k]), bump])
+
+    def _bump(self, k: int, j: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Bar j's bump on bar k at angles u (arrays broadcast): the outward distance w up to which
+        bar k's cylinder is inside bar j's, -inf where it is not (or only behind the node).
+
+        A point w a_k + r_k e(u) (from the centre) is within r_j of bar j's axis when
+        w^2 sin^2 - 2 w r_k sin cos cos(phi) + r_k^2 (1 - sin^2 cos^2(phi)) <= r_j^2 (theta the
+        bars' angle, phi = u - u_kj), so between the roots
+        w = (r_k cos(theta) cos(phi) +- sqrt(r_j^2 - r_k^2 sin^2(phi))) / sin(theta). The upper one
+        is the bump where it lies on bar j's side of the node (equal radii: r cot(theta/2) cos(phi),
+        the ellipse); :meth:`_breaks_mixed` refuses a hub where the lower one leaves the sphere.
+        """
+        rk, rj = self.r[k], self.r[j]
+        ct, st, phi = self.cos[k, j], self.sin[k, j], u - self.ub[k, j]
+        cp = np.cos(phi)
+        disc = rj ** 2 - (rk * np.sin(phi)) ** 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            w = (rk * ct * cp + np.sqrt(np.maximum(disc, 0.0))) / st
+            ahead = w * ct + rk * st * cp > 0  # along bar j from the node
+        return np.where((disc >= 0) & ahead & (j != k), w, -np.inf)
+
+    _SAMPLES = 1024
+    """Angles at which :meth:`_breaks_mixed` looks for two bumps crossing before refining them."""
+
+    def _breaks_mixed(self, k: int, extra: np.ndarray) -> np.ndarray:
+        """Candidate breakpoints of bar k's envelope when the node's bars differ in radius.
+
+        Where bar j's bump meets the sphere's circle (w = h_k) is a point of the
+        sphere on both caps' planes (x . a_k = h_k, x . a_j = h_j), in closed
+        form; where two bumps cross is found on ``_SAMPLES`` angles and refined
+        by bisection to rounding. Raises :class:`NotDirect` where the lower root
+        of a bump leaves the sphere (a thinner bar's patch on a thicker one whose
+        edge lies outside the sphere: a hole in the bar's face).
+        """
+        m, h, big_r = self.m, self.h, self.big_r
+        cand = [np.zeros(1), extra]
+        # Triple points with the sphere: x = alpha a_k + beta a_j +- gamma n.
+        j = np.array([i for i in range(m) if i != k], int)
+        ct, st2 = self.cos[k, j], 1.0 - self.cos[k, j] ** 2
+        alpha, beta = (h[k] - ct * h[j]) / st2, (h[j] - ct * h[k]) / st2
+        gamma2 = big_r ** 2 - (alpha * h[k] + beta * h[j])
+        ok = gamma2 > 0
+        if ok.any():
+            j, alpha, beta, gamma = j[ok], alpha[ok], beta[ok], np.sqrt(gamma2[ok])
+            n = np.cross(self.a[k], self.a[j])
+            n /= np.linalg.norm(n, axis=1)[:, None]
+            base = alpha[:, None] * self.a[k] + beta[:, None] * self.a[j] - h[k] * self.a[k]
+            for sgn in (1.0, -1.0):
+                q = base + sgn * gamma[:, None] * n  # from the circle's centre, in its plane
+                u = np.arctan2(q @ self.y[k], q @ self.seam[k])
+                upper = self._bump(k, j, u)
+                if (np.abs(upper - h[k]) > 1e-9 * big_r).any():
+                    raise NotDirect("a thinner bar's patch on a thicker one leaves the node sphere")
+                cand.append(u)
+        # A thinner bar j meets bar k's cylinder in a closed patch (|sin(phi)| <= r_j / r_k), whose
+        # ends (both roots equal) must lie inside the sphere or behind the node.
+        j = np.nonzero(self.r < self.r[k])[0]
+        if len(j):
+            half = np.arcsin(self.r[j] / self.r[k])
+            phi = np.concatenate([half, -half, np.pi - half, np.pi + half])
+            j = np.tile(j, 4)
+            ct, st, cp = self.cos[k, j], self.sin[k, j], np.cos(phi)
+            w = self.r[k] * ct * cp / st
+            if ((w > h[k] - 1e-9 * big_r) & (w * ct + self.r[k] * st * cp > 0)).any():
+                raise NotDirect("a thinner bar's patch on a thicker one leaves the node sphere")
+        # Where two bumps cross, above the circle.
+        u = np.linspace(0.0, _TWO_PI, self._SAMPLES + 1)
+        vals = self.candidates(k, u)[:, 1:]  # (n, m)
+        jl = [(a, b) for a in range(m) for b in range(a + 1, m) if k not in (a, b)]
+        if jl:
+            ja, jb = np.array(jl).T
+            with np.errstate(invalid="ignore"):  # -inf - -inf: neither bump there
+                f = vals[:, ja] - vals[:, jb]  # (n, pairs)
+            both = np.isfinite(f)
+            high = np.maximum(vals[:, ja], vals[:, jb]) > h[k]
+            change = both[:-1] & both[1:] & (high[:-1] | high[1:]) & (np.sign(f[:-1]) != np.sign(f[1:]))
+            at, pair = np.nonzero(change)
+            if len(at):
+                lo, hi, a, b = u[at], u[at + 1], ja[pair], jb[pair]
+                f_lo = np.sign(f[at, pair])
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    same = np.sign(self._bump(k, a, mid) - self._bump(k, b, mid)) == f_lo
+                    lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+                cand.append(0.5 * (lo + hi))
+        return np.concatenate(cand)
 
     def _breaks(self) -> tuple[list[list[float]], list[tuple[int, float]]]:
         """Extra breakpoints of each bar's envelope, and the sphere-seam crossings among them.
@@ -629,7 +801,7 @@ class _Hub:
         """
         extra: list[list[float]] = [[] for _ in range(self.m)]
         for k in range(self.m):
-            vals = envelope_value(np.zeros(1), self.h, self.cb[k], self.ub[k])[0]
+            vals = self.candidates(k, np.zeros(1))[0]
             j = int(np.argmax(vals)) - 1
             if j != _H:
                 q = self.point(k, np.zeros(1), vals[j + 1:j + 2])[0] - self.c
@@ -637,8 +809,9 @@ class _Hub:
         crossings: list[tuple[int, float]] = []
         if self.clear:
             return extra, crossings
-        sy, sx, r, h = self.sph.y, self.sph.x, self.r, self.h
+        sy, sx = self.sph.y, self.sph.x
         for k in range(self.m):
+            r, h = self.r[k], self.h[k]
             # q(u) = h a_k + r (cos u X + sin u Y) on the half-plane q . y_s = 0, q . x_s > 0.
             aa, bb, cc = r * self.seam[k] @ sy, r * self.y[k] @ sy, h * self.a[k] @ sy
             rho = np.hypot(aa, bb)
@@ -656,7 +829,7 @@ class _Hub:
         starts = [(k, p[0]) for k in range(self.m) for p in self.pieces[k]]
         u_of = [np.array([p[0] for p in pieces]) for pieces in self.pieces]
         xyz = np.vstack([self.point(k, u, self.envelope(k, u)) for k, u in enumerate(u_of)])  # in starts' order
-        pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, self.r), output_type="ndarray")
+        pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, float(self.r.max())), output_type="ndarray")
         n = len(xyz)
         lab = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
                                    directed=False)[1] if len(pairs) else np.arange(n)
@@ -669,12 +842,14 @@ class _Hub:
     def envelope_edges(self) -> tuple[list[list[tuple[TopoDS_Edge, bool]]], list[tuple]]:
         """Per bar, its envelope's edges in increasing u (edge, forward); and the sphere's circle arcs
         (edge, curve, u0, u1, walked forward by the sphere)."""
-        hb, c, r, h = self.hb, self.c, self.r, self.h
+        hb, c = self.hb, self.c
         # First which ellipse arcs to make, each from the first of its two bars to meet it (the
-        # other uses it back), so that their pcurves are fitted in one batch; then the edges.
-        made, open_arcs, steps = [], {}, []  # steps per bar: (u0, u1, va, vb, ellipse arc made or None)
-        for k in range(self.m):
-            steps.append([])
+        # other uses it back), so that their pcurves are fitted in one batch; then the edges. The
+        # thinner bars come first: a curve between bars of different radii takes its parameter
+        # from the thinner one, on which it has no vertical tangent.
+        made, open_arcs = [], {}
+        steps: list[list] = [[] for _ in range(self.m)]  # per bar: (u0, u1, va, vb, ellipse arc made or None)
+        for k in np.argsort(self.r, kind="stable").tolist():
             for u0, u1, j in self.pieces[k]:
                 va, vb = self.vertex_at(k, u0), self.vertex_at(k, u1)
                 arc = None
@@ -688,7 +863,9 @@ class _Hub:
                 steps[k].append((u0, u1, va, vb, arc))
         if open_arcs:
             raise NotDirect(f"{len(open_arcs)} ellipse arcs were found from one bar only")
-        ellipses = [self._ellipse_edge(*m, fit) for m, fit in zip(made, self._fit_ellipses(made))]
+        conic = [self.r[m[0]] == self.r[m[1]] for m in made]
+        fits = iter(self._fit_ellipses([m for m, e in zip(made, conic) if e]))
+        ellipses = [self._ellipse_edge(*m, next(fits)) if e else self._quartic_edge(*m) for m, e in zip(made, conic)]
         bottoms, arcs = [], []
         for k in range(self.m):
             chain = []
@@ -696,6 +873,7 @@ class _Hub:
                 if arc is not None:  # forward from the bar that made it
                     chain.append((ellipses[arc], made[arc][4] == va))
                     continue
+                r, h = self.r[k], self.h[k]
                 curve = _Curve(c + h * self.a[k], r * self.seam[k], r * self.y[k])
                 e = hb.edge(curve.geom, u0, u1, va, vb)
                 hb.pcurve(e, Geom2d_Line(gp_Pnt2d(0.0, self.sign[k] * h - self.v0[k]), gp_Dir2d(1.0, 0.0)),
@@ -716,7 +894,7 @@ class _Hub:
             xk = np.cos(uk) * self.seam[k] + np.sin(uk) * self.y[k]
             yk = -np.sin(uk) * self.seam[k] + np.cos(uk) * self.y[k]
             # In bar k's frame: parameter t = u - u_kj, outward distance c_kj cos t.
-            curves.append(_Curve(self.c, self.r * xk + self.cb[k, j] * self.a[k], self.r * yk))
+            curves.append(_Curve(self.c, self.r[k] * xk + self.cb[k, j] * self.a[k], self.r[k] * yk))
             # OCCT keeps a periodic curve's edge range in [0, 2 pi); so must the pcurves.
             t0s.append(float(np.mod(u0 - uk, _TWO_PI)))
             t1s.append(t0s[-1] + (u1 - u0))
@@ -748,11 +926,33 @@ class _Hub:
         self.hb.pcurve(e, pc_j, self.surfaces[j])
         return e
 
+    def _quartic_edge(self, k: int, j: int, u0: float, u1: float, va: int, vb: int) -> TopoDS_Edge:
+        """The arc u0..u1 of bar j's bump on the thinner bar k (where their cylinders of different radii
+        meet, a quartic): its 3D curve a B-spline through the exact points (to ``FIT_ERROR_MM``, its
+        parameter bar k's angle u), its pcurves on both bars fitted to the exact points."""
+        def points(t: np.ndarray) -> np.ndarray:
+            t = np.asarray(t, float)
+            return self.point(k, t, self._bump(k, np.full(t.shape, j), t))
+
+        if not np.isfinite(self._bump(k, np.full(3, j), np.array([u0, 0.5 * (u0 + u1), u1]))).all():
+            raise NotDirect("a bump arc leaves its bar")
+        curve = _Sampled(points, _fit_3d(points, u0, u1))
+        e = self.hb.edge(curve.geom, u0, u1, va, vb)
+        self.hb.pcurve(e, _fit(curve, u0, u1, self.surfaces[k], u0 - 1e-9)[0], self.surfaces[k])
+        # On bar j the arc runs between the same vertices, u from where va is.
+        uj = [p for p in self.pieces[j]
+              if p[2] == k and {self.vertex_at(j, p[0]), self.vertex_at(j, p[1])} == {va, vb}]
+        if len(uj) != 1:
+            raise NotDirect(f"bar {j} does not share the bump arc of bar {k}")
+        start = uj[0][0] if self.vertex_at(j, uj[0][0]) == va else uj[0][1]
+        self.hb.pcurve(e, _fit(curve, u0, u1, self.surfaces[j], start - 1e-6)[0], self.surfaces[j])
+        return e
+
     def _cut_edge(self, k: int) -> tuple[TopoDS_Edge, int]:
         """Bar k's cut edge and its vertex (at u = 0): a circle with an exact line pcurve, or, tilted by
         (s, t), the ellipse where the plane meets the cylinder, its parameter u - phi (phi the tilt's
         azimuth), pcurve fitted."""
-        hb, d, seam, y, r, surf = self.hb, self.d[k], self.seam[k], self.y[k], self.r, self.surfaces[k]
+        hb, d, seam, y, r, surf = self.hb, self.d[k], self.seam[k], self.y[k], self.r[k], self.surfaces[k]
         (s, t), centre = self.tilt[k], self.c + float(self.v_cut[k]) * d
         if s == 0.0 and t == 0.0:
             curve = _Curve(centre, r * seam, r * y)
@@ -773,7 +973,7 @@ class _Hub:
         """Each bar's face, the annulus between its envelope and its cut (seam edge at u = 0)."""
         hb, faces, cuts = self.hb, [], []
         for k in range(self.m):
-            d, seam, r, surf = self.d[k], self.seam[k], self.r, self.surfaces[k]
+            d, seam, r, surf = self.d[k], self.seam[k], self.r[k], self.surfaces[k]
             v_env = self.sign[k] * float(self.envelope(k, 0.0)[0])
             v_top = float(self.cut_at(k, np.zeros(1))[0])  # the cut at u = 0, where the seam edge meets it
             cut, vc = self._cut_edge(k)
@@ -808,7 +1008,7 @@ class _Hub:
             uses.append((e, forward, uv if forward else uv[::-1]))
         if not self.clear:
             uses += _seam_edges(self.hb, sph, [self.vertex_at(k, u) for k, u in self.seam_breaks],
-                                south_in_face=(self.a @ -sph.z).max() <= self.h / self.big_r)
+                                south_in_face=(self.a @ -sph.z - self.h / self.big_r).max() <= 0)
         loops = _chain(uses)
         outer = [lp for lp in loops if _polygon_area(lp[1]) > 0]
         holes = [lp for lp in loops if _polygon_area(lp[1]) <= 0]

@@ -6,8 +6,8 @@ bars' pieces on its side of the cuts; neighbouring hubs meet only on the cut
 disks, so the solid is the hubs' faces minus those disks, sewn along the cut
 curves (:func:`sew_clusters`): no boolean between hubs.
 
-A hub of one node whose bars share one radius is built face by face
-(:mod:`splintcad.brep.hub_faces`, :func:`run_direct`); nodes whose pieces would
+A hub of one node is built face by face (:mod:`splintcad.brep.hub_faces`,
+:func:`run_direct`), whatever its bars' radii; nodes whose pieces would
 touch elsewhere form a *cluster* (:func:`run_cluster`), whose bars between its
 own nodes stay whole, each carried by one end, so every hub in it is still a
 one-node hub. The cluster's hubs are left open and split where they cross by
@@ -95,10 +95,10 @@ def _cylinder(centre: np.ndarray, direction: np.ndarray, seam: np.ndarray, radiu
     return BRepBuilderAPI_MakeSolid(prim.Shell()).Solid()
 
 
-def _cut_normals(d: np.ndarray, seam: np.ndarray, r: float, tilt: np.ndarray) -> np.ndarray:
+def _cut_normals(d: np.ndarray, seam: np.ndarray, r: float | np.ndarray, tilt: np.ndarray) -> np.ndarray:
     """Unit normals (towards the bar's second node) of cut planes tilted by (s, t) on bars along d
     with seams ``seam`` (rows, or one bar): the plane meets the cylinder at w(u) = v + s cos u + t sin u."""
-    normal = r * d - tilt[..., :1] * seam - tilt[..., 1:] * np.cross(d, seam)
+    normal = np.asarray(r, float)[..., None] * d - tilt[..., :1] * seam - tilt[..., 1:] * np.cross(d, seam)
     return normal / np.linalg.norm(normal, axis=-1, keepdims=True)
 
 
@@ -260,7 +260,7 @@ def _cluster_union(bars: BarSet, nodes: np.ndarray, cut: np.ndarray,
             hubs.append((subshapes(_sphere(bars, v), TopAbs_FACE), region))
             continue
         faces, cuts, sign = _direct_hub(bars, v, cut, owner, tilt)
-        d, r = g["d"][ks], float(bars.bar_radius[ks[0]])
+        d, r = g["d"][ks], bars.bar_radius[ks]
         # Each piece ends at its cut plane, or a whole bar (no tilt) at its far trim.
         normal = sign[:, None] * _cut_normals(d, g["seam"][ks], r, tilts)
         offset = np.einsum("ij,ij->i", normal, c + v_cut[:, None] * d)
@@ -547,9 +547,7 @@ def _direct_hub(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | No
     ks, sign, v_cut, origin, tilts = _hub_bars(bars, node, cut, owner, tilt)
     if not len(ks):
         raise NotDirect("the node's hub has no bars")
-    if np.ptp(bars.bar_radius[ks]) > 0:
-        raise NotDirect("the node's bars differ in radius")
-    faces, cuts = hub_faces(bars.nodes[node], float(bars.node_radius[node]), float(bars.bar_radius[ks[0]]),
+    faces, cuts = hub_faces(bars.nodes[node], float(bars.node_radius[node]), bars.bar_radius[ks],
                             g["d"][ks], g["seam"][ks], sign, v_cut, origin, tilts)
     return faces, cuts, sign
 
