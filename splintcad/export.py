@@ -11,6 +11,7 @@ part's size; we mesh the shape ourselves with ``isRelative=False`` first.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import itertools
 import math
@@ -863,8 +864,11 @@ def write_3mf(meshes: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | o
         content = uuid.UUID(bytes=digest.copy().digest()[:16])
         mesh = model.AddMeshObject()
         mesh.SetName(name)
-        # ctypes arrays over the numpy buffers: no Python object per vertex.
-        mesh.SetGeometry((lib3mf.Position * len(v)).from_buffer(v), (lib3mf.Triangle * len(t)).from_buffer(t))
+        # ctypes arrays over the numpy buffers, handed to the C call itself: the binding's
+        # SetGeometry copies them element by element (0.3 s a part).
+        mesh._wrapper.checkError(mesh, mesh._wrapper.lib.lib3mf_meshobject_setgeometry(
+            mesh._handle, ctypes.c_uint64(len(v)), (lib3mf.Position * len(v)).from_buffer(v),
+            ctypes.c_uint64(len(t)), (lib3mf.Triangle * len(t)).from_buffer(t)))
         r, g, b = colours.get(name, _DEFAULT_COLOUR)
         index = materials.AddMaterial(name, wrapper.RGBAToColor(*(int(round(255 * c)) for c in (r, g, b)), 255))
         mesh.SetObjectLevelProperty(materials.GetResourceID(), index)
@@ -906,4 +910,4 @@ def _fix_zip_dates(path: Path) -> None:
             # A fresh entry: lib3mf's carries ZIP64 sizes of its own compressed data.
             entry = zipfile.ZipInfo(info.filename, date_time=(2021, 3, 1, 0, 0, 0))
             entry.compress_type, entry.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
-            archive.writestr(entry, data)
+            archive.writestr(entry, data, compresslevel=1)  # mesh text: level 1 is several times faster, a quarter larger
