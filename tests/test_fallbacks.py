@@ -17,7 +17,7 @@ from splintcad.brep.bars import prepare_bars
 from splintcad.brep.hub_faces import NotDirect
 from splintcad.brep.hub_plan import plan_cuts
 from splintcad.brep.mesh_check import VOLUME_TOLERANCE
-from splintcad.brep.occ import from_brep, is_valid, solids_of, volume_and_centre
+from splintcad.brep.occ import from_binary, is_valid, solids_of, volume_and_centre
 from splintcad.errors import StageError
 from splintcad.synthetic import cylinder_lattice
 
@@ -114,7 +114,7 @@ def tight():
 
 def _cluster_ok(result):
     """The cluster's shape, after checking its volume against its mesh union."""
-    shape = from_brep(result.brep)
+    shape = from_binary(result.brep)
     assert abs(result.volume_mm3 / result.mesh_volume_mm3 - 1) < VOLUME_TOLERANCE
     return shape
 

@@ -4,6 +4,7 @@ from dataclasses import astuple
 
 import numpy as np
 import pytest
+from OCP.TopAbs import TopAbs_FACE
 
 from splintcad.brep import hub_plan, hubs, mesh_check, occ, workers
 from splintcad.brep.bars import BarSet, prepare_bars
@@ -27,6 +28,17 @@ def _closed_hub(bars, node, cut):
     return hubs._hub_solid(*hubs._direct_hub(bars, node, cut))
 
 
+def _check_bar_volumes(bars, node, cut, tilt=None):
+    """The closed-form volumes of a hub's bar faces are what OCCT integrates for them (to 1e-9)."""
+    from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
+    from OCP.gp import gp_Pnt
+
+    faces, _, sign, volumes = hubs._direct_hub(bars, node, cut, tilt=tilt, volumes=True)
+    fine = [BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), gp_Pnt(0, 0, 0), 1e-9).Mass()
+            for f in faces[:len(sign)]]
+    assert volumes == pytest.approx(fine, rel=1e-7, abs=1e-5), node
+
+
 @pytest.fixture(scope="module")
 def patch():
     bars = prepare_bars(cylinder_lattice(6, 4, 13.0, 40.0))
@@ -47,6 +59,7 @@ def test_every_hub_matches_the_fused_hub(patch):
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, None)).volume_mm3
         assert occ.is_valid(body), node
         assert vol == pytest.approx(fused_vol, rel=1e-6), node
+        _check_bar_volumes(bars, node, cut)
         ks = np.nonzero((bars.edges == node).any(axis=1))[0]
         sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
         a = sign[:, None] * hubs._geometry(bars)["d"][ks]
@@ -119,6 +132,7 @@ def test_hubs_with_bars_of_different_radii_are_built_directly(ratio):
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, None)).volume_mm3
         assert occ.is_valid(body), node
         assert occ.volume_and_centre(body)[0] == pytest.approx(fused_vol, rel=1e-6), node
+        _check_bar_volumes(bars, node, cut)
     res = build_solid(bars, method="hubs", workers=1)
     assert res.valid and res.solids == 1 and not res.attempts
     assert res.route["direct_hubs"] == len(bars.nodes)
@@ -148,8 +162,13 @@ def test_direct_hubs_are_deterministic():
     lattice = cylinder_lattice(4, 3, 13.0, 40.0)
     one = build_solid(lattice, method="hubs", workers=1)
     two = build_solid(lattice, method="hubs", workers=1)
+    pooled = build_solid(lattice, method="hubs", workers=2)  # hubs passed between processes as binary BRep
     assert "built directly" in one.method and one.route["direct_hubs"] == len(one.bars.nodes)
-    assert occ.to_brep(one.part.wrapped) == occ.to_brep(two.part.wrapped)
+    assert occ.to_brep(one.part.wrapped) == occ.to_brep(two.part.wrapped) == occ.to_brep(pooled.part.wrapped)
+    # Binary BRep keeps every double (reading re-normalises directions, in the last bits).
+    back = occ.from_binary(occ.to_binary(one.part.wrapped))
+    assert len(occ.subshapes(back, TopAbs_FACE)) == len(one.part.faces()) and occ.is_valid(back)
+    assert occ.volume_and_centre(back)[0] == pytest.approx(occ.volume_and_centre(one.part.wrapped)[0], rel=1e-12)
 
 
 @pytest.fixture
@@ -182,7 +201,7 @@ def test_a_tight_cluster_is_built_from_its_hubs_faces(tight):
     assert vol == contribution  # no bar leaves the cluster: no cut disks
     assert vol == pytest.approx(fused_vol, rel=1e-6) and vol == pytest.approx(mesh_vol, rel=1e-3)
     sew = BRepBuilderAPI_Sewing(hubs.SEW_TOLERANCE_MM)
-    for f in occ.subshapes(occ.from_brep(text), TopAbs_FACE):
+    for f in occ.subshapes(occ.from_binary(text), TopAbs_FACE):
         sew.Add(f)
     sew.Perform()
     assert sew.NbFreeEdges() == 0 and sew.NbMultipleEdges() == 0
@@ -201,7 +220,7 @@ def test_a_tight_cluster_is_fused_from_direct_hubs(tight, monkeypatch):
     text, vol, mesh_vol, direct, _, way = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)))[:6]
     _, fused_vol, _, none, _, _ = astuple(hubs.run_cluster(hubs.ClusterJob(nodes, cut, False, None)))[:6]
     assert way == "from_hubs" and none == 0 and direct == len(nodes)
-    shape = occ.from_brep(text)
+    shape = occ.from_binary(text)
     assert occ.is_valid(shape) and len(occ.solids_of(shape)) == 1
     assert vol == pytest.approx(fused_vol, rel=1e-6)
     assert vol == pytest.approx(mesh_vol, rel=1e-3)
@@ -278,6 +297,7 @@ def test_a_bar_without_a_clear_disk_is_cut_by_a_tilted_plane():
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, tilt)).volume_mm3
         assert occ.is_valid(body), node
         assert occ.volume_and_centre(body)[0] == pytest.approx(fused_vol, rel=1e-6), node
+        _check_bar_volumes(bars, node, cut, tilt)
     res = build_solid(bars, method="hubs", workers=1)
     assert res.valid and res.solids == 1 and not res.attempts
     assert res.route["tilted_cuts"] == 1 and res.route["cluster_nodes"] == 0

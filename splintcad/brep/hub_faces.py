@@ -86,9 +86,6 @@ from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal
 from OCP.TopAbs import TopAbs_FORWARD, TopAbs_REVERSED
 from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS_Edge, TopoDS_Face, TopoDS_Vertex, TopoDS_Wire
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 TOLERANCE_MM = 1e-6
 """Tolerance given to the hub's vertices and edges (the pcurves are good to FIT_ERROR_MM)."""
@@ -141,6 +138,16 @@ def envelope_value(u: np.ndarray, h: float, c: np.ndarray, uj: np.ndarray) -> np
     return np.hstack([np.full((len(u), 1), h), bumps])
 
 
+def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(m, 1)``, kept per m (it costs more than the rest of :func:`_pieces`)."""
+    if m not in _PAIRS:
+        _PAIRS[m] = np.triu_indices(m, 1)
+    return _PAIRS[m]
+
+
+_PAIRS: dict = {}
+
+
 def _pieces(h: float, c: np.ndarray, uj: np.ndarray, extra: np.ndarray) -> list[tuple[float, float, int]]:
     """Envelope of one bar as pieces (u0, u1, which) covering [0, 2 pi]; which is _H or the other bar.
 
@@ -153,7 +160,7 @@ def _pieces(h: float, c: np.ndarray, uj: np.ndarray, extra: np.ndarray) -> list[
     if up.any():
         half = np.arccos(h / c[up])
         cand += [uj[up] - half, uj[up] + half]
-    j, l = np.triu_indices(m, 1)
+    j, l = _pairs(m)
     keep = up[j] | up[l]
     j, l = j[keep], l[keep]
     aa = c[j] * np.cos(uj[j]) - c[l] * np.cos(uj[l])
@@ -496,7 +503,7 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float | np.ndarray) -> tuple[tuple[n
     first, and for the rest only if none of those has its seam inside: the
     choice is the same as sampling all of them at once.
     """
-    i, j = np.triu_indices(len(a), 1)
+    i, j = _pairs(len(a))
     poles = np.vstack([a, a[i] + a[j], a.sum(axis=0)[None, :]])
     norm = np.linalg.norm(poles, axis=1)
     poles = poles[norm > 1e-6] / norm[norm > 1e-6, None]
@@ -517,11 +524,14 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float | np.ndarray) -> tuple[tuple[n
     return (poles[0], first), False
 
 
+_SEAM_THETA = np.linspace(0.0, np.pi, 37)
+_SEAM_PHI = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
+
+
 def _seams(poles: np.ndarray, a: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each pole: its 36 seam directions (p, 36, 3), the one whose half-circle lies deepest in
     the caps, and whether that one is inside them by ``POLE_MARGIN``."""
-    theta = np.linspace(0.0, np.pi, 37)
-    phi = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
+    theta, phi = _SEAM_THETA, _SEAM_PHI
     ref = np.where(np.abs(poles[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     e1 = np.cross(poles, ref)
     e1 /= np.linalg.norm(e1, axis=1)[:, None]
@@ -615,7 +625,7 @@ def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
 def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.ndarray, seam: np.ndarray,
               sign: np.ndarray, v_cut: np.ndarray,
               origin: np.ndarray | None = None,
-              tilt: np.ndarray | None = None) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
+              tilt: np.ndarray | None = None, volumes: bool = False):
     """The faces of one node hub, built directly; raises :class:`NotDirect` where that is not possible.
 
     Args:
@@ -636,7 +646,9 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
             (u the angle from the seam), an ellipse; default zero, a circle.
 
     Returns the faces (m cylinder faces and the sphere's faces, with shared
-    edges) and the m cut edges, which are the hub's only free edges.
+    edges) and the m cut edges, which are the hub's only free edges; with
+    ``volumes`` also what each cylinder face adds to the volume of a solid it
+    bounds ((m,) mm^3, :meth:`_Hub.bar_volumes`).
     """
     centre = np.asarray(centre, float)
     origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
@@ -644,7 +656,34 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     hub = _Hub(centre, float(node_radius), bar_radius, d, seam, sign, v_cut, origin, tilt)
     bottoms, arcs = hub.envelope_edges()
     faces, cuts = hub.bar_faces(bottoms)
+    if volumes:
+        return faces + hub.sphere_faces(arcs), cuts, hub.bar_volumes()
     return faces + hub.sphere_faces(arcs), cuts
+
+
+_GAUSS = np.polynomial.legendre.leggauss(16)
+"""Gauss-Legendre nodes and weights on [-1, 1] for :func:`_integrate`."""
+
+
+def _integrate(f, a: np.ndarray, b: np.ndarray, tol: float, depth: int = 0) -> float:
+    """The sum of int_a^b f(u) du over the intervals (a, b) (f vectorised), by Gauss-Legendre, an
+    interval halved where its two halves differ from the whole by more than ``tol`` (a piece of a
+    thinner bar's bump on a thicker bar can end near the square-root corner of its patch)."""
+    x, w = _GAUSS
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    mid = 0.5 * (a + b)
+    s = 0.5 * (x + 1.0)
+    u = np.concatenate([a[:, None] + (b - a)[:, None] * s, a[:, None] + (mid - a)[:, None] * s,
+                        mid[:, None] + (b - mid)[:, None] * s], axis=1)  # (p, 3n)
+    v = f(u.ravel()).reshape(u.shape)
+    n = len(x)
+    whole = 0.5 * (b - a) * (v[:, :n] @ w)
+    halves = 0.25 * (b - a) * (v[:, n:2 * n] @ w + v[:, 2 * n:] @ w)
+    bad = np.abs(halves - whole) > tol
+    if not bad.any() or depth >= 30:
+        return float(halves.sum())
+    return float(halves[~bad].sum()) + _integrate(f, np.concatenate([a[bad], mid[bad]]),
+                                                  np.concatenate([mid[bad], b[bad]]), 0.5 * tol, depth + 1)
 
 
 class _Hub:
@@ -829,10 +868,16 @@ class _Hub:
         starts = [(k, p[0]) for k in range(self.m) for p in self.pieces[k]]
         u_of = [np.array([p[0] for p in pieces]) for pieces in self.pieces]
         xyz = np.vstack([self.point(k, u, self.envelope(k, u)) for k, u in enumerate(u_of)])  # in starts' order
-        pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, float(self.r.max())), output_type="ndarray")
-        n = len(xyz)
-        lab = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
-                                   directed=False)[1] if len(pairs) else np.arange(n)
+        tol = 1e-6 * max(1.0, float(self.r.max()))
+        close = ((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2) <= tol * tol  # a few dozen points
+        lab = np.full(len(xyz), -1)
+        for i in range(len(xyz)):  # groups of close points, numbered by their first point
+            if lab[i] >= 0:
+                continue
+            group = close[i]
+            while not np.array_equal(grown := close[group].any(axis=0), group):
+                group = grown
+            lab[group] = lab.max() + 1
         vid = [self.hb.vertex(xyz[np.nonzero(lab == g)[0][0]]) for g in range(lab.max() + 1)]
         self._at = {s: vid[lab[i]] for i, s in enumerate(starts)}
 
@@ -993,6 +1038,26 @@ class _Hub:
             faces.append(hb.face(surf, [loop]))
             cuts.append(cut)
         return faces, cuts
+
+    def bar_volumes(self) -> np.ndarray:
+        """(m,) what each bar's face adds to the volume of a solid it bounds, (1/3) of the flux of x
+        through it (x from the origin, mm^3), as BRepGProp integrates a face, in closed form.
+
+        A point of bar k's cylinder is x = c + w a_k + r_k e(u), its outward normal
+        e(u) and dA = r_k du dw, so the face between the envelope E(u) and the cut
+        W(u) adds (r_k / 3) int (c . e(u) + r_k) (W(u) - E(u)) du: Gauss-Legendre
+        on every envelope piece, where E is smooth (:func:`_integrate`, to 1e-9 mm^3).
+        """
+        out = np.zeros(self.m)
+        for k in range(self.m):
+            cs, cy, r = float(self.c @ self.seam[k]), float(self.c @ self.y[k]), self.r[k]
+
+            def f(u, k=k, cs=cs, cy=cy, r=r):
+                return (np.cos(u) * cs + np.sin(u) * cy + r) * (self.sign[k] * self.cut_at(k, u) - self.envelope(k, u))
+
+            ends = np.array([p[:2] for p in self.pieces[k]])
+            out[k] = r / 3.0 * _integrate(f, ends[:, 0], ends[:, 1], 1e-9 / len(ends))
+        return out
 
     def sphere_faces(self, arcs) -> list[TopoDS_Face]:
         """The sphere's faces: the circle arcs, plus (when the seam crosses a face) the seam's stretches

@@ -62,7 +62,7 @@ from .hub_cluster import HubRegion, union_faces
 from .hub_faces import NotDirect, hub_faces
 from .hub_plan import bar_frames, envelope_reach, plan_clusters, plan_cuts, plan_tilted_cuts
 from .mesh_check import CHECK_SEGMENTS, VOLUME_TOLERANCE, mesh_of_segments
-from .occ import compound, from_brep, fuse, solids_of, subshapes, to_brep, volume_and_centre
+from .occ import compound, from_binary, fuse, solids_of, subshapes, to_binary, volume_and_centre
 from .workers import current_bars, mesh_union_volume, worker_pool
 
 SEW_TOLERANCE_MM = 1e-6
@@ -316,7 +316,8 @@ class ClusterResult:
     """A built and checked cluster.
 
     Attributes:
-        brep: BRep text of its faces (a compound; cut disks left out when sewn).
+        brep: binary BRep (:func:`~splintcad.brep.occ.to_binary`) of its faces (a compound; cut disks
+            left out when sewn).
         volume_mm3: its volume.
         mesh_volume_mm3: the volume of the mesh union of the same primitives it was checked against.
         direct_hubs: its hubs built directly (face by face).
@@ -350,7 +351,7 @@ class DirectResult:
     """Directly built one-node hubs.
 
     Attributes:
-        brep: BRep text of a compound of their faces.
+        brep: binary BRep (:func:`~splintcad.brep.occ.to_binary`) of a compound of their faces.
         refused: the nodes that cannot be built directly and must be fused.
         face_volume_mm3: what the faces add to the sewn solid (:func:`face_volume`).
         face_volumes: the same per face, in the order of the BRep's faces.
@@ -425,7 +426,7 @@ def run_cluster(job: ClusterJob) -> ClusterResult:
         if found != pieces or abs(vol - mv) > VOLUME_TOLERANCE * mv:
             raise StageError(f"{found} pieces ({pieces} expected), volume {vol:.1f} mm3 vs mesh union "
                              f"{mv:.1f} mm3")
-        return ClusterResult(to_brep(compound(kept)), vol, mv, len(nodes), contribution, "faces",
+        return ClusterResult(to_binary(compound(kept)), vol, mv, len(nodes), contribution, "faces",
                              tuple(per_face.tolist()))
 
     problems = []
@@ -448,7 +449,7 @@ def run_cluster(job: ClusterJob) -> ClusterResult:
         if why is None:
             sewn = face_volumes([f for f in subshapes(shape, TopAbs_FACE)
                                  if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane])
-            return ClusterResult(to_brep(shape), vol, mv, n, vol - face_volume(disks), way.__name__,
+            return ClusterResult(to_binary(shape), vol, mv, n, vol - face_volume(disks), way.__name__,
                                  tuple(sewn.tolist()))
         problems.append(why)
     raise StageError(f"hub of nodes {nodes.tolist()}: " + "; ".join(problems))
@@ -538,36 +539,41 @@ def sewn_volumes(shape: TopoDS_Shape, sew: BRepBuilderAPI_Sewing, added: list, v
 
 
 def _direct_hub(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | None = None,
-                tilt: np.ndarray | None = None) -> tuple[list, list, np.ndarray]:
+                tilt: np.ndarray | None = None, volumes: bool = False) -> tuple:
     """The faces, cut edges and bar signs of ``node``'s hub built without a boolean
     (:func:`splintcad.brep.hub_faces.hub_faces`); ``owner`` as :func:`_owners` gives it (default: every bar
-    cut), ``tilt`` as :func:`plan_tilted_cuts` gives it (default: none)."""
+    cut), ``tilt`` as :func:`plan_tilted_cuts` gives it (default: none). With ``volumes`` also what
+    each of its bar faces (the first faces, one per bar) adds to the volume (mm^3, closed form)."""
     g = _geometry(bars)
     owner = np.full(len(bars.edges), CUT) if owner is None else owner
     ks, sign, v_cut, origin, tilts = _hub_bars(bars, node, cut, owner, tilt)
     if not len(ks):
         raise NotDirect("the node's hub has no bars")
-    faces, cuts = hub_faces(bars.nodes[node], float(bars.node_radius[node]), bars.bar_radius[ks],
-                            g["d"][ks], g["seam"][ks], sign, v_cut, origin, tilts)
-    return faces, cuts, sign
+    out = hub_faces(bars.nodes[node], float(bars.node_radius[node]), bars.bar_radius[ks],
+                    g["d"][ks], g["seam"][ks], sign, v_cut, origin, tilts, volumes)
+    return (*out[:2], sign, *out[2:])
 
 
 def run_direct(job: DirectJob) -> DirectResult:
     """Worker: build one-node hubs directly; the nodes that cannot be are returned as refused."""
     bars = current_bars()
     nodes, cut, tilt = job.nodes, job.cut, job.tilt
-    faces, refused = [], []
+    faces, refused, per_face = [], [], []
     for node in nodes.tolist():
         try:
-            faces += _direct_hub(bars, node, cut, tilt=tilt)[0]
+            hub, _, sign, bar_vol = _direct_hub(bars, node, cut, tilt=tilt, volumes=True)
         except NotDirect:
             refused.append(node)
-    per_face = face_volumes(faces)
-    return DirectResult(to_brep(compound(faces)), tuple(refused), float(per_face.sum()), tuple(per_face.tolist()))
+            continue
+        faces += hub
+        # The bar faces' volumes in closed form, the sphere's faces' integrated.
+        per_face += [bar_vol, face_volumes(hub[len(sign):])]
+    per_face = np.concatenate(per_face) if per_face else np.zeros(0)
+    return DirectResult(to_binary(compound(faces)), tuple(refused), float(per_face.sum()), tuple(per_face.tolist()))
 
 
 DIRECT_BATCH = 8
-"""One-node hubs per worker job: enough that a job's overhead (passing BRep text) is small beside building them."""
+"""One-node hubs per worker job: enough that a job's overhead (passing binary BRep) is small beside building them."""
 
 
 def fuse_hubs(bars: BarSet, workers: int,
@@ -618,8 +624,8 @@ def fuse_hubs(bars: BarSet, workers: int,
         if pool is not None:
             pool.shutdown()
     t = time.perf_counter()
-    faces = [f for d in direct_done for f in subshapes(from_brep(d.brep), TopAbs_FACE)]
-    shape, sew, added = _sew([from_brep(p.brep) for p in parts], faces)
+    faces = [f for d in direct_done for f in subshapes(from_binary(d.brep), TopAbs_FACE)]
+    shape, sew, added = _sew([from_binary(p.brep) for p in parts], faces)
     volume = sum(p.face_volume_mm3 for p in parts) + sum(d.face_volume_mm3 for d in direct_done)
     per_face = [v for p in parts for v in p.sewn_face_volumes] + [v for d in direct_done for v in d.face_volumes]
     timing["sew_s"] = round(time.perf_counter() - t, 2)

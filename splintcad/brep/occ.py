@@ -1,4 +1,4 @@
-"""OCCT helpers shared by the B-rep modules: compounds, sub-shapes, volume, validity, BRep text, fuse.
+"""OCCT helpers shared by the B-rep modules: compounds, sub-shapes, volume, validity, BRep text and binary, fuse.
 
 They run in worker processes too, so they are plain module-level functions.
 Lengths in mm, volumes in mm^3.
@@ -7,6 +7,8 @@ Lengths in mm, volumes in mm^3.
 from __future__ import annotations
 
 import io
+import os
+import tempfile
 from collections.abc import Sequence
 
 import numpy as np
@@ -14,6 +16,7 @@ from OCP.BRep import BRep_Builder
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepGProp import BRepGProp
+from OCP.BinTools import BinTools
 from OCP.BRepTools import BRepTools
 from OCP.GProp import GProp_GProps
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID, TopAbs_WIRE
@@ -25,8 +28,8 @@ from ..errors import StageError
 
 
 def to_brep(shape: TopoDS_Shape) -> bytes:
-    """BRep text of a shape. (OCCT's binary format failed to read back through
-    Python streams for larger shapes in our tests, so text it is.)"""
+    """BRep text of a shape. (OCCT's binary format fails to read back through Python streams;
+    :func:`to_binary` goes through a file.)"""
     buf = io.BytesIO()
     BRepTools.Write_s(shape, buf)
     return buf.getvalue()
@@ -36,6 +39,37 @@ def from_brep(data: bytes) -> TopoDS_Shape:
     shape = TopoDS_Shape()
     BRepTools.Read_s(shape, io.BytesIO(data), BRep_Builder())
     return shape
+
+
+_SCRATCH = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+"""Where :func:`to_binary` and :func:`from_binary` put their scratch files: memory where there is one."""
+
+
+def to_binary(shape: TopoDS_Shape) -> bytes:
+    """OCCT's binary BRep of a shape (BinTools): exact doubles, 2-3x faster to write and read than
+    BRep text. It goes through a scratch file: reading it back from a Python stream fails
+    (``BinTools_ShapeSet::ReadGeometry``)."""
+    fd, path = tempfile.mkstemp(suffix=".bbrep", dir=_SCRATCH)
+    os.close(fd)
+    try:
+        BinTools.Write_s(shape, path)
+        with open(path, "rb") as f:
+            return f.read()
+    finally:
+        os.unlink(path)
+
+
+def from_binary(data: bytes) -> TopoDS_Shape:
+    """The shape of :func:`to_binary`'s bytes."""
+    fd, path = tempfile.mkstemp(suffix=".bbrep", dir=_SCRATCH)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        shape = TopoDS_Shape()
+        BinTools.Read_s(shape, path)
+        return shape
+    finally:
+        os.unlink(path)
 
 
 _DOWNCAST = {TopAbs_SOLID: TopoDS.Solid_s, TopAbs_SHELL: TopoDS.Shell_s, TopAbs_FACE: TopoDS.Face_s,
