@@ -74,7 +74,10 @@ against 24.3 %).
 The support must be a surface that does not fold over itself (as any remesh or
 offset surface): its vertex normals decide what "flipped" means.
 
-Closest points are exact: candidate support triangles come from a cKDTree over
+Closest points are exact. On the support's triangles the default mode asks
+libigl's AABB tree; the faithful mode, which also needs to know whether the
+point lies inside a triangle or on an edge, and the rim polylines in both modes use
+:class:`_Primitives`: candidate support triangles come from a cKDTree over
 points sampled on every triangle at most ``s`` apart, and a cached candidate
 set is re-queried only when a distance bound can no longer certify it (see
 :class:`_Primitives`); splits and collapses carry the cache over, so only new
@@ -109,6 +112,7 @@ import itertools
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import igl
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
@@ -397,7 +401,11 @@ class _Constraint:
     def __init__(self, support: Surface, lattice_vertices: np.ndarray, lattice: Lattice, smooth: bool):
         self.tris = _Primitives(support.vertices, support.faces)
         self.smooth = smooth
-        self.faces = support.faces
+        self.faces = np.ascontiguousarray(support.faces, np.int64)
+        self.support_vertices = np.ascontiguousarray(support.vertices, float)
+        if smooth:
+            self.tree = igl.AABB()
+            self.tree.init(self.support_vertices, self.faces)
         fn = np.cross(self.tris.e1, self.tris.e2)  # area-weighted face normals
         vn = np.stack([np.bincount(support.faces.ravel(), np.repeat(fn[:, c], 3), len(support.vertices))
                        for c in range(3)], 1)
@@ -458,7 +466,12 @@ class _Constraint:
         triangle (force and velocity get projected onto its plane); the rim
         tangent is zero off the rim.
         """
-        q, face, region, _ = self.tris.closest(x, self.cache)
+        if self.smooth:
+            # libigl's AABB tree (built once): the same exact closest points, several times faster
+            # than the candidate sets below, which the paper's mode keeps for its region codes.
+            _, face, q = self.tree.squared_distance(self.support_vertices, self.faces, np.asarray(x, float))
+        else:
+            q, face, region, _ = self.tris.closest(x, self.cache)
         if self.smooth:
             # Normal interpolated from the support's vertex normals at the closest point: it
             # varies continuously across support edges, so a vertex resting on a ridge does
