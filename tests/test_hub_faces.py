@@ -28,14 +28,16 @@ def _closed_hub(bars, node, cut):
     return hubs._hub_solid(*hubs._direct_hub(bars, node, cut))
 
 
-def _check_bar_volumes(bars, node, cut, tilt=None):
-    """The closed-form volumes of a hub's bar faces are what OCCT integrates for them (to 1e-9)."""
+def _check_face_volumes(bars, node, cut, tilt=None):
+    """The closed-form volumes of a hub's faces (bars' and sphere's) are what OCCT integrates for
+    them (to 1e-9)."""
     from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
     from OCP.gp import gp_Pnt
 
     faces, _, sign, volumes = hubs._direct_hub(bars, node, cut, tilt=tilt, volumes=True)
     fine = [BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), gp_Pnt(0, 0, 0), 1e-9).Mass()
-            for f in faces[:len(sign)]]
+            for f in faces]
+    assert len(volumes) == len(faces) > len(sign)
     assert volumes == pytest.approx(fine, rel=1e-7, abs=1e-5), node
 
 
@@ -59,7 +61,7 @@ def test_every_hub_matches_the_fused_hub(patch):
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, None)).volume_mm3
         assert occ.is_valid(body), node
         assert vol == pytest.approx(fused_vol, rel=1e-6), node
-        _check_bar_volumes(bars, node, cut)
+        _check_face_volumes(bars, node, cut)
         ks = np.nonzero((bars.edges == node).any(axis=1))[0]
         sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
         a = sign[:, None] * hubs._geometry(bars)["d"][ks]
@@ -132,7 +134,7 @@ def test_hubs_with_bars_of_different_radii_are_built_directly(ratio):
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, None)).volume_mm3
         assert occ.is_valid(body), node
         assert occ.volume_and_centre(body)[0] == pytest.approx(fused_vol, rel=1e-6), node
-        _check_bar_volumes(bars, node, cut)
+        _check_face_volumes(bars, node, cut)
     res = build_solid(bars, method="hubs", workers=1)
     assert res.valid and res.solids == 1 and not res.attempts
     assert res.route["direct_hubs"] == len(bars.nodes)
@@ -297,7 +299,7 @@ def test_a_bar_without_a_clear_disk_is_cut_by_a_tilted_plane():
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, tilt)).volume_mm3
         assert occ.is_valid(body), node
         assert occ.volume_and_centre(body)[0] == pytest.approx(fused_vol, rel=1e-6), node
-        _check_bar_volumes(bars, node, cut, tilt)
+        _check_face_volumes(bars, node, cut, tilt)
     res = build_solid(bars, method="hubs", workers=1)
     assert res.valid and res.solids == 1 and not res.attempts
     assert res.route["tilted_cuts"] == 1 and res.route["cluster_nodes"] == 0

@@ -427,25 +427,54 @@ def _fit_occt(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
 
 def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_Surface],
              u_lo: np.ndarray | None) -> list:
-    """:func:`_fit` of many curves, their first Bezier span tried in one numpy pass (per curve this
-    took about 100 us of small-array overhead); the misses go through :func:`_fit`. ``u_lo`` None:
-    each curve's u is taken where its middle lies in [0, 2 pi) (a sphere arc that does not cross
-    the seam). Returns (pcurve, samples) per curve."""
+    """:func:`_fit` of many curves (circles and ellipses), every level of span halving in one numpy
+    pass over all the spans still missing (per span that took about 100 us of small-array overhead);
+    a curve with a span that misses after ``MAX_SPAN_SPLITS`` halvings goes to :func:`_fit_occt`.
+    ``u_lo`` None: each curve's u is taken where its middle lies in [0, 2 pi) (a sphere arc that
+    does not cross the seam). Returns (pcurve, samples) per curve."""
     if not curves:
         return []
-    t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0.0, 1.0, 33)
-    t[:, -1] = t1
+    m = len(curves)
     centre, p, q = (np.stack([getattr(c, a) for c in curves]) for a in ("centre", "p", "q"))
-    pts = centre[:, None] + np.cos(t)[..., None] * p[:, None] + np.sin(t)[..., None] * q[:, None]
     x, y, z, origin = (np.stack([getattr(f, a) for f in surfs]) for a in ("x", "y", "z", "centre"))
     radius = np.array([f.radius for f in surfs])
     sphere = np.array([f.sphere for f in surfs])
-    uv_all = _surface_uv(pts - origin[:, None], x, y, z, radius, sphere, u_lo)
-    poles, err_uv = _bezier_poles(uv_all)
     scale = np.stack([radius, np.where(sphere, radius, 1.0)], axis=1)  # mm per unit of u, v (at most)
-    err = (err_uv * scale[:, None]).max(axis=(1, 2))
-    return [(_spline([(poles[i], t0[i], t1[i])]), uv_all[i, ::2]) if err[i] <= FIT_ERROR_MM
-            else _fit(curves[i], t0[i], t1[i], surfs[i], uv_all[i, 0, 0] - 1e-9) for i in range(len(curves))]
+    own, a, b, lo = np.arange(m), np.asarray(t0, float), np.asarray(t1, float), u_lo
+    done: list[list] = [[] for _ in range(m)]
+    failed, first_lo = np.zeros(m, bool), None
+    for level in range(MAX_SPAN_SPLITS + 1):
+        t = a[:, None] + (b - a)[:, None] * _SPAN_STEPS
+        t[:, -1] = b
+        pts = centre[own, None] + np.cos(t)[..., None] * p[own, None] + np.sin(t)[..., None] * q[own, None]
+        uv_all = _surface_uv(pts - origin[own, None], x[own], y[own], z[own], radius[own], sphere[own], lo)
+        if first_lo is None:
+            first_lo = uv_all[:, 0, 0] - 1e-9
+        poles, err_uv = _bezier_poles(uv_all)
+        ok = (err_uv * scale[own, None]).max(axis=(1, 2)) <= FIT_ERROR_MM
+        for i in np.nonzero(ok)[0].tolist():
+            done[own[i]].append((a[i], b[i], poles[i], uv_all[i]))
+        miss = ~ok & ~failed[own]
+        if level == MAX_SPAN_SPLITS:
+            failed[own[miss]] = True
+        if not miss.any() or level == MAX_SPAN_SPLITS:
+            break
+        # Each half starts on a sample of its span: that sample's u fixes the half's.
+        mid = 0.5 * (a + b)
+        lo = np.concatenate([uv_all[miss, 0, 0], uv_all[miss, 16, 0]]) - np.pi
+        own, a, b = np.tile(own[miss], 2), np.concatenate([a[miss], mid[miss]]), np.concatenate([mid[miss], b[miss]])
+    out = []
+    for i in range(m):
+        if failed[i]:
+            out.append(_fit_occt(curves[i], t0[i], t1[i], surfs[i], first_lo[i]))
+            continue
+        spans = sorted(done[i], key=lambda s: s[0])
+        samples = np.vstack([spans[0][3][::2]] + [s[3][2::2] for s in spans[1:]])
+        out.append((_spline([(s[2], s[0], s[1]) for s in spans]), samples))
+    return out
+
+
+_SPAN_STEPS = np.linspace(0.0, 1.0, 33)
 
 
 class _Sampled:
@@ -586,18 +615,20 @@ def _seam_edges(hb: _HubBuilder, sph: _Surface, crossings: list[int], south_in_f
 
 
 def _chain(uses: list) -> list:
-    """Loops (edge uses, (u, v) polygon) from edge uses joined end to start in the (u, v) plane."""
+    """Loops (edge uses, (u, v) polygon, indices of the uses) from edge uses joined end to start in the
+    (u, v) plane."""
     starts = np.array([uv[0] for _, _, uv in uses])
     used = np.zeros(len(uses), bool)
     loops = []
     for i0 in range(len(uses)):
         if used[i0]:
             continue
-        loop, poly, i = [], [], i0
+        loop, poly, idx, i = [], [], [], i0
         while not used[i]:
             used[i] = True
             e, forward, uv = uses[i]
             loop.append((e, forward))
+            idx.append(i)
             poly.append(uv)
             gap = np.abs(starts - uv[-1]).max(axis=1)
             gap[used & (np.arange(len(uses)) != i0)] = np.inf
@@ -606,7 +637,7 @@ def _chain(uses: list) -> list:
                 raise NotDirect("a sphere loop does not close")
         if i != i0:
             raise NotDirect("sphere loops do not close")
-        loops.append((loop, np.vstack(poly)))
+        loops.append((loop, np.vstack(poly), idx))
     return loops
 
 
@@ -647,8 +678,9 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
 
     Returns the faces (m cylinder faces and the sphere's faces, with shared
     edges) and the m cut edges, which are the hub's only free edges; with
-    ``volumes`` also what each cylinder face adds to the volume of a solid it
-    bounds ((m,) mm^3, :meth:`_Hub.bar_volumes`).
+    ``volumes`` also what each face adds to the volume of a solid it bounds
+    (mm^3, as BRepGProp integrates a face about the origin, in closed form:
+    :meth:`_Hub.bar_volumes`, :meth:`_Hub._use_fluxes`).
     """
     centre = np.asarray(centre, float)
     origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
@@ -657,7 +689,7 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     bottoms, arcs = hub.envelope_edges()
     faces, cuts = hub.bar_faces(bottoms)
     if volumes:
-        return faces + hub.sphere_faces(arcs), cuts, hub.bar_volumes()
+        return faces + hub.sphere_faces(arcs), cuts, np.concatenate([hub.bar_volumes(), hub.sphere_volumes])
     return faces + hub.sphere_faces(arcs), cuts
 
 
@@ -665,25 +697,33 @@ _GAUSS = np.polynomial.legendre.leggauss(16)
 """Gauss-Legendre nodes and weights on [-1, 1] for :func:`_integrate`."""
 
 
-def _integrate(f, a: np.ndarray, b: np.ndarray, tol: float, depth: int = 0) -> float:
-    """The sum of int_a^b f(u) du over the intervals (a, b) (f vectorised), by Gauss-Legendre, an
-    interval halved where its two halves differ from the whole by more than ``tol`` (a piece of a
-    thinner bar's bump on a thicker bar can end near the square-root corner of its patch)."""
+def _integrate(f, a: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
+    """(p, k) int_a^b f(u, i) du over each of the p intervals (a, b), f vectorised ((n,) or (n, k)
+    values at angles u of intervals i), by Gauss-Legendre, an interval halved where its two halves
+    differ from the whole by more than ``tol`` (a piece of a thinner bar's bump on a thicker bar
+    can end near the square-root corner of its patch, a sphere arc near a pole turns fast)."""
     x, w = _GAUSS
+    n, s = len(x), 0.5 * (x + 1.0)
     a, b = np.asarray(a, float), np.asarray(b, float)
-    mid = 0.5 * (a + b)
-    s = 0.5 * (x + 1.0)
-    u = np.concatenate([a[:, None] + (b - a)[:, None] * s, a[:, None] + (mid - a)[:, None] * s,
-                        mid[:, None] + (b - mid)[:, None] * s], axis=1)  # (p, 3n)
-    v = f(u.ravel()).reshape(u.shape)
-    n = len(x)
-    whole = 0.5 * (b - a) * (v[:, :n] @ w)
-    halves = 0.25 * (b - a) * (v[:, n:2 * n] @ w + v[:, 2 * n:] @ w)
-    bad = np.abs(halves - whole) > tol
-    if not bad.any() or depth >= 30:
-        return float(halves.sum())
-    return float(halves[~bad].sum()) + _integrate(f, np.concatenate([a[bad], mid[bad]]),
-                                                  np.concatenate([mid[bad], b[bad]]), 0.5 * tol, depth + 1)
+    ids, out = np.arange(len(a)), None
+    for _ in range(30):
+        mid = 0.5 * (a + b)
+        u = np.concatenate([a[:, None] + (b - a)[:, None] * s, a[:, None] + (mid - a)[:, None] * s,
+                            mid[:, None] + (b - mid)[:, None] * s], axis=1)  # (p, 3n)
+        v = f(u.ravel(), np.repeat(ids, 3 * n)).reshape(u.shape + (-1,))  # (p, 3n, k)
+        whole = 0.5 * (b - a)[:, None] * np.einsum("pnk,n->pk", v[:, :n], w)
+        halves = 0.25 * (b - a)[:, None] * (np.einsum("pnk,n->pk", v[:, n:2 * n], w)
+                                            + np.einsum("pnk,n->pk", v[:, 2 * n:], w))
+        if out is None:
+            out = np.zeros((len(a), v.shape[2]))
+        bad = np.abs(halves - whole).max(axis=1) > tol
+        np.add.at(out, ids[~bad], halves[~bad])
+        if not bad.any():
+            return out
+        a, b, ids = np.concatenate([a[bad], mid[bad]]), np.concatenate([mid[bad], b[bad]]), np.tile(ids[bad], 2)
+        tol *= 0.5
+    np.add.at(out, ids, halves[bad])  # as close as 30 halvings get
+    return out
 
 
 class _Hub:
@@ -1052,11 +1092,11 @@ class _Hub:
         for k in range(self.m):
             cs, cy, r = float(self.c @ self.seam[k]), float(self.c @ self.y[k]), self.r[k]
 
-            def f(u, k=k, cs=cs, cy=cy, r=r):
+            def f(u, _, k=k, cs=cs, cy=cy, r=r):
                 return (np.cos(u) * cs + np.sin(u) * cy + r) * (self.sign[k] * self.cut_at(k, u) - self.envelope(k, u))
 
             ends = np.array([p[:2] for p in self.pieces[k]])
-            out[k] = r / 3.0 * _integrate(f, ends[:, 0], ends[:, 1], 1e-9 / len(ends))
+            out[k] = r / 3.0 * _integrate(f, ends[:, 0], ends[:, 1], 1e-9 / len(ends)).sum()
         return out
 
     def sphere_faces(self, arcs) -> list[TopoDS_Face]:
@@ -1078,10 +1118,51 @@ class _Hub:
         outer = [lp for lp in loops if _polygon_area(lp[1]) > 0]
         holes = [lp for lp in loops if _polygon_area(lp[1]) <= 0]
         wires: list[list] = [[lp[0]] for lp in outer]
+        members: list[list] = [list(lp[2]) for lp in outer]
         areas = [_polygon_area(lp[1]) for lp in outer]
-        for loop, uv in holes:
+        for loop, uv, idx in holes:
             around = [i for i, lp in enumerate(outer) if _inside(uv[0], lp[1])]
             if not around:
                 raise NotDirect("a sphere hole lies in no face")
             wires[min(around, key=lambda i: areas[i])].append(loop)
+            members[min(around, key=lambda i: areas[i])] += idx
+        flux = self._use_fluxes(arcs, uses)
+        big_r, frame = self.big_r, np.stack([sph.x, sph.y, sph.z])
+        # (1/3) int (x . n) dA with x = c + R n: (1/3) (c . int n dA + R area).
+        self.sphere_volumes = np.array([(big_r ** 2 * self.c @ (flux[m, 1:].sum(axis=0) @ frame)
+                                         + big_r ** 3 * flux[m, 0].sum()) / 3.0 for m in members])
         return [self.hb.face(sph, w) for w in wires]
+
+    def _use_fluxes(self, arcs, uses) -> np.ndarray:
+        """(len(uses), 4) each sphere edge use's share of its face's area and vector area, by Green's
+        theorem in the sphere's (u, v) plane (the face on the left): the line integrals of
+        -sin v du (area / R^2) and of cos^2 v sin u dv, -cos^2 v cos u dv, -sin^2 v du / 2 (the
+        vector area / R^2 in the sphere's frame). On a circle arc they are integrated in its own
+        parameter; on the seam u is 0 or 2 pi and on the pole's degenerate edge v = -pi/2."""
+        sph, out = self.sph, np.zeros((len(uses), 4))
+        frame = np.stack([sph.x, sph.y, sph.z])
+        big_r = self.big_r
+        if arcs:  # all arcs at once, in the sphere's frame
+            offset = np.stack([a[1].centre - sph.centre for a in arcs]) @ frame.T
+            p, q = (np.stack([getattr(a[1], name) for a in arcs]) @ frame.T for name in ("p", "q"))
+
+            def f(t, i):
+                cos, sin = np.cos(t)[:, None], np.sin(t)[:, None]
+                x = offset[i] + cos * p[i] + sin * q[i]  # (a, b, z)
+                dx = -sin * p[i] + cos * q[i]
+                a, b, z = x.T
+                du = (a * dx[:, 1] - b * dx[:, 0]) / (a * a + b * b)
+                dz = dx[:, 2]
+                return np.stack([-z / big_r * du, b * dz / big_r ** 2, -a * dz / big_r ** 2,
+                                 -0.5 * (z / big_r) ** 2 * du], axis=1)
+
+            sign = np.array([1.0 if a[4] else -1.0 for a in arcs])
+            out[:len(arcs)] = sign[:, None] * _integrate(f, np.array([a[2] for a in arcs]),
+                                                         np.array([a[3] for a in arcs]), 1e-12)
+        for n in range(len(arcs), len(uses)):
+            (ua, va), (ub, vb) = uses[n][2][0], uses[n][2][-1]
+            if va == vb:  # the degenerate edge at the south pole, u from ua to ub
+                out[n] = [-np.sin(va) * (ub - ua), 0.0, 0.0, -0.5 * np.sin(va) ** 2 * (ub - ua)]
+            else:  # a seam stretch: only -cos^2 v cos u dv
+                out[n, 2] = -np.cos(ua) * ((vb - va) / 2 + (np.sin(2 * vb) - np.sin(2 * va)) / 4)
+        return out

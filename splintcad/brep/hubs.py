@@ -353,7 +353,8 @@ class DirectResult:
     Attributes:
         brep: binary BRep (:func:`~splintcad.brep.occ.to_binary`) of a compound of their faces.
         refused: the nodes that cannot be built directly and must be fused.
-        face_volume_mm3: what the faces add to the sewn solid (:func:`face_volume`).
+        face_volume_mm3: what the faces add to the sewn solid (as :func:`face_volume` integrates them;
+            in closed form, :func:`splintcad.brep.hub_faces.hub_faces`).
         face_volumes: the same per face, in the order of the BRep's faces.
     """
 
@@ -492,8 +493,13 @@ def sew_clusters(shapes: list[TopoDS_Shape], faces: list = ()) -> TopoDS_Shape:
 
 
 def _sew(shapes: list[TopoDS_Shape], faces: list = ()) -> tuple[TopoDS_Shape, BRepBuilderAPI_Sewing, list]:
-    """:func:`sew_clusters`, also returning the sewing and the faces given to it, in order."""
-    sew = BRepBuilderAPI_Sewing(SEW_TOLERANCE_MM)
+    """:func:`sew_clusters`, also returning the sewing and the faces given to it, in order.
+
+    With directly built hubs only, every cut edge meets its twin whole (the
+    same curve, the same range), so the sewing neither cuts edges nor looks
+    for degenerate ones (40 % of its time); a fused cluster's tilted cut may
+    come split in two, which needs the cutting."""
+    sew = BRepBuilderAPI_Sewing(SEW_TOLERANCE_MM, True, bool(shapes), bool(shapes), False)
     added = [f for shape in shapes for f in subshapes(shape, TopAbs_FACE)
              if BRepAdaptor_Surface(f).GetType() != GeomAbs_Plane] + list(faces)
     for f in added:
@@ -543,7 +549,7 @@ def _direct_hub(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | No
     """The faces, cut edges and bar signs of ``node``'s hub built without a boolean
     (:func:`splintcad.brep.hub_faces.hub_faces`); ``owner`` as :func:`_owners` gives it (default: every bar
     cut), ``tilt`` as :func:`plan_tilted_cuts` gives it (default: none). With ``volumes`` also what
-    each of its bar faces (the first faces, one per bar) adds to the volume (mm^3, closed form)."""
+    each of its faces adds to the volume (mm^3, closed form, as :func:`face_volumes` integrates them)."""
     g = _geometry(bars)
     owner = np.full(len(bars.edges), CUT) if owner is None else owner
     ks, sign, v_cut, origin, tilts = _hub_bars(bars, node, cut, owner, tilt)
@@ -561,13 +567,12 @@ def run_direct(job: DirectJob) -> DirectResult:
     faces, refused, per_face = [], [], []
     for node in nodes.tolist():
         try:
-            hub, _, sign, bar_vol = _direct_hub(bars, node, cut, tilt=tilt, volumes=True)
+            hub, _, _, volumes = _direct_hub(bars, node, cut, tilt=tilt, volumes=True)
         except NotDirect:
             refused.append(node)
             continue
         faces += hub
-        # The bar faces' volumes in closed form, the sphere's faces' integrated.
-        per_face += [bar_vol, face_volumes(hub[len(sign):])]
+        per_face.append(volumes)  # in closed form
     per_face = np.concatenate(per_face) if per_face else np.zeros(0)
     return DirectResult(to_binary(compound(faces)), tuple(refused), float(per_face.sum()), tuple(per_face.tolist()))
 
