@@ -5,7 +5,7 @@
 
 Open the viewer first (VS Code: the OCP CAD Viewer extension, "OCP CAD Viewer:
 Open Viewer"), or run ``python -m ocp_vscode`` for the standalone viewer in a
-browser. Without a scan it builds the built-in synthetic forearm into
+browser. Without a scan it builds the built-in synthetic forearm with hand into
 ``out/ocp_vscode``.
 """
 

@@ -9,7 +9,7 @@ The front door::
     result.report["lattice"]     # the measures of the final lattice
     result.outputs               # file name -> path of everything written
 
-``sc.build("example", ...)`` builds the built-in synthetic forearm. The stages
+``sc.build("example", ...)`` builds the built-in synthetic forearm with hand. The stages
 live in subpackages: :mod:`splintcad.mesh` (scan to draft lattice),
 :mod:`splintcad.lattice` (lattice data, measures, optimiser),
 :mod:`splintcad.brep` (the OpenCascade solid), :mod:`splintcad.parts`

@@ -165,7 +165,7 @@ def parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", parents=[output], help="scan -> lattice splint (splint.step, top/bottom.stl, ...)",
                        description="Build the splint of one scan into an output folder.")
     b.add_argument("scan", nargs="?", help="scan file: STL, OBJ or PLY")
-    b.add_argument("--example", action="store_true", help="use the built-in synthetic forearm")
+    b.add_argument("--example", action="store_true", help="use the built-in synthetic forearm with hand")
     b.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     add_design_arguments(b)
     b.add_argument("--max-seconds", type=_positive_seconds, default=None, metavar="S",
@@ -178,7 +178,7 @@ def parser() -> argparse.ArgumentParser:
                                    "complete and whose scan and parameters are unchanged is skipped.")
     t.add_argument("inputs", nargs="*", metavar="INPUT",
                    help="scan files, folders of scans, globs ('scans/*.stl') or manifests (.csv, .toml)")
-    t.add_argument("--example", action="store_true", help="add the built-in synthetic forearm")
+    t.add_argument("--example", action="store_true", help="add the built-in synthetic forearm with hand")
     t.add_argument("-o", "--output", type=Path, required=True, help="output folder (one sub-folder per scan)")
     t.add_argument("-j", "--jobs", type=int, default=1, help="worker processes, one build each (default 1)")
     t.add_argument("--dask", metavar="ADDRESS",
@@ -208,7 +208,7 @@ def parser() -> argparse.ArgumentParser:
     o.add_argument("--mode", choices=("default", "faithful"), default="default")
     o.set_defaults(run=cmd_optimize)
 
-    e = sub.add_parser("example", help="write the built-in synthetic forearm scan")
+    e = sub.add_parser("example", help="write the built-in example scan (a synthetic forearm with hand)")
     e.add_argument("-o", "--output", type=Path, required=True, help="output STL/OBJ/PLY")
     e.add_argument("--seed", type=int, default=0)
     e.set_defaults(run=cmd_example)

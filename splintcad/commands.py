@@ -15,7 +15,7 @@ from .lattice.check import read_lattice_file
 from .lattice.lattice import write_lattice
 from .lattice.measure import measure
 from .lattice.optimize import optimize
-from .synthetic import forearm
+from .synthetic import example
 
 
 def measure_lattice(path: Path, bar_radius_mm: float, as_json: bool) -> int:
@@ -55,9 +55,9 @@ def optimize_draft(path: Path, output: Path, bar_radius_mm: float, mode: str) ->
 
 
 def write_example(output: Path, seed: int) -> int:
-    """Write the built-in synthetic forearm scan to ``output`` (STL, OBJ or PLY)."""
-    mesh = forearm(seed=seed)
+    """Write the built-in example scan (a synthetic forearm with hand) to ``output`` (STL, OBJ or PLY)."""
+    mesh = example(seed=seed)
     with atomic_path(output) as tmp:
         mesh.export(tmp)
-    print(f"wrote {output}: synthetic forearm, {len(mesh.vertices)} vertices, mm")
+    print(f"wrote {output}: synthetic forearm with hand, {len(mesh.vertices)} vertices, mm")
     return 0

@@ -14,7 +14,7 @@ from typing import Any
 
 from . import __version__
 
-EXAMPLE = "example"  # the source name of the built-in synthetic forearm (as in pipeline.EXAMPLE)
+EXAMPLE = "example"  # the source name of the built-in synthetic forearm with hand (as in pipeline.EXAMPLE)
 
 
 def input_hash(source: str | os.PathLike, params: Any) -> str:

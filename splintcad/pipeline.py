@@ -42,9 +42,9 @@ from .params import DesignParams
 from .parts.skin import clear_lattice
 from .parts.splint import Splint, make_splint, splint_summary
 from .progress import report as report_progress
-from .synthetic import forearm
+from .synthetic import example
 
-EXAMPLE = "example"  # the source name of the built-in synthetic forearm
+EXAMPLE = "example"  # the source name of the built-in synthetic forearm with hand
 
 
 @dataclass
@@ -90,7 +90,7 @@ class BuildResult:
     """What :func:`build` made and where it wrote it. Lengths in mm.
 
     Attributes:
-        source: the scan file, or ``"example"`` for the built-in synthetic forearm.
+        source: the scan file, or ``"example"`` for the built-in synthetic forearm with hand.
         outdir: the output folder.
         params: the design parameters used.
         scan: the repaired scan (trimesh, mm), with ``repair`` saying what was mended.
@@ -120,7 +120,7 @@ class BuildResult:
 
 def stage_load(state: BuildState) -> dict:
     if state.source == EXAMPLE:
-        state.scan, state.repair = prepare_scan(forearm(seed=state.params.seed), state.params.units,
+        state.scan, state.repair = prepare_scan(example(seed=state.params.seed), state.params.units,
                                                 source="built-in example",
                                                 scale_mm_per_unit=state.params.scale_mm_per_unit)
     else:

@@ -1,6 +1,7 @@
-"""The built-in example: a synthetic forearm-and-wrist skin mesh, generated, not read.
+"""Synthetic limbs, generated, not read: the built-in example (:func:`example`, a forearm with hand)
+and the limbs the tests know the landmarks of.
 
-A closed tube about 200 mm long with elliptic cross-sections of about
+The forearm (:func:`forearm`) is a closed tube about 200 mm long with elliptic cross-sections of about
 55 x 40 mm at the wrist growing to about 75 x 60 mm proximally (muscle bulk),
 a flattened ulnar side for mild asymmetry, a slight bend, smooth bumps and
 scan-like noise of about 0.1 mm, and rounded end caps. Like a real scan it is
@@ -235,6 +236,14 @@ class SyntheticLeg:
 
     mesh: trimesh.Trimesh
     truth: dict[str, np.ndarray]
+
+
+def example(seed: int = 0) -> trimesh.Trimesh:
+    """The built-in example scan (``splintcad build --example``): :func:`forearm_with_hand`'s skin, mm.
+
+    A forearm with a palm and a thumb, so the default build makes a wrist splint, the kind the tool
+    is for (``forearm_with_hand(seed).truth`` holds its landmarks)."""
+    return forearm_with_hand(seed=seed).mesh
 
 
 def lower_leg(knee: bool = False, seed: int = 0, step_mm: float = 3.0, shank_mm: float = LEG_SHANK_MM) -> SyntheticLeg:

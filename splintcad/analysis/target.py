@@ -48,7 +48,7 @@ from ..mesh.remesh import remesh
 from ..mesh.scan import load_scan, prepare_scan
 from ..mesh.trim import plan_limb_region, trim
 from ..parts.holders import split_plane
-from ..synthetic import forearm
+from ..synthetic import example
 from .loads import LoadSettings, analyse_strength
 
 GRID = 5
@@ -123,7 +123,7 @@ def search(source, params, progress=None, points: int = GRID) -> SearchResult:
     r_mid = float(np.round(0.5 * (params.bar_radius_min_mm + params.bar_radius_max_mm), 2))
     base = params.replace(bar_radius_mm=r_mid, spacing_mm=max(params.spacing_mm, 2 * r_mid + 0.01))
     if str(source) == "example":
-        scan, _ = prepare_scan(forearm(seed=params.seed), params.units, source="built-in example")
+        scan, _ = prepare_scan(example(seed=params.seed), params.units, source="built-in example")
     else:
         scan, _ = load_scan(source, params.units)
     axis = limb_axis(scan)
