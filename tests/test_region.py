@@ -84,16 +84,36 @@ def test_bad_region_parameters_fail_before_any_heavy_stage(wrist_scan_path, tmp_
 def test_wrist_kind_on_a_forearm_without_hand_names_what_is_missing(tmp_path, capsys, monkeypatch):
     import splintcad.pipeline as pipeline
 
+    from splintcad.synthetic import forearm
+
+    forearm().export(tmp_path / "forearm.stl")
     monkeypatch.setattr(pipeline, "offset_surface", lambda *a, **k: (_ for _ in ()).throw(AssertionError))
-    assert main(["build", "--example", "-o", str(tmp_path / "out"), "--kind", "wrist"]) == 2
+    assert main(["build", str(tmp_path / "forearm.stl"), "-o", str(tmp_path / "out"), "--kind", "wrist"]) == 2
     err = capsys.readouterr().err
     assert "needs a hand with a thumb" in err and "no thumb" in err and "kind = sleeve" in err
 
 
-def test_example_auto_is_a_sleeve(example_draft_state):
+def test_example_auto_is_a_wrist_splint_against_its_ground_truth(example_draft_state):
+    """The built-in example (forearm with hand): a wrist splint from the palm over the wrist onto the
+    forearm, proximal of the knuckles (fingers free), its nodes clear of the thumb's skin."""
+    from scipy.spatial import cKDTree
+
+    from splintcad.synthetic import forearm_with_hand
+
     state, report = example_draft_state
-    assert state.region.kind == "sleeve" and "no thumb" in state.region.reason
-    assert report["stages"]["trim"]["kind"] == "sleeve"
+    assert state.region.kind == "wrist" and report["stages"]["trim"]["kind"] == "wrist"
+    hand = forearm_with_hand(seed=state.params.seed)
+    np.testing.assert_allclose(state.scan.vertices.mean(axis=0), hand.mesh.vertices.mean(axis=0), atol=0.01)
+
+    def t(points):
+        return state.axis.coordinates(np.atleast_2d(points))[:, 0] - state.axis.t_distal
+
+    nodes = t(state.draft.vertices)
+    wrist, knuckles = t(hand.truth["wrist"])[0], t(hand.truth["knuckles"])[0]
+    assert knuckles < nodes.min() < wrist - 40.0  # onto the palm, the fingers free
+    assert nodes.max() > wrist + 100.0  # well onto the forearm
+    thumb = cKDTree(hand.mesh.vertices[hand.thumb_skin])
+    assert thumb.query(state.draft.vertices)[0].min() > state.params.bar_radius_mm + 2.0
 
 
 def test_forced_sleeve_is_todays_patch(wrist_sleeve_state):
