@@ -178,6 +178,32 @@ def test_gap_volume_is_the_slab():
     assert volume_and_centre(res.top)[0] == pytest.approx(20 * 10 * 14.85)
 
 
+def test_face_separation_in_closed_form_is_brepextremas():
+    """The nearest point of a part's faces to the split plane, measured from their edges (lines,
+    circles, ellipses in closed form) and a sphere's lowest point, is BRepExtrema's: a tilted bar
+    (its nearest point inside an ellipse arc's range), a node sphere (nearest at its pole, inside
+    the face), a box (parallel faces) and a sphere cut by a plane above its pole (nearest on the
+    cut's circle, not the pole)."""
+    from OCP.TopAbs import TopAbs_FACE
+
+    from splintcad.brep.occ import subshapes
+    from splintcad.parts.holders import SplitPlane
+    from splintcad.parts.split import face_separation, separation
+
+    normal = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
+    plane = SplitPlane(np.array([1.0, -2.0, 0.5]), normal, np.array([1.0, 0, -0.2]), np.array([0.0, 1, 0.1]), 0.0)
+    bar = bd.Pos(3, 1, 9) * bd.Rot(35, 20, 0) * bd.Cylinder(2.0, 10)
+    node = bd.Pos(-8, 4, 7) * bd.Sphere(2.5)
+    box = bd.Pos(12, -6, 6) * bd.Rot(0, 0, 15) * bd.Box(6, 4, 3)
+    cut = bd.Pos(-2, -9, 5) * bd.Sphere(3.0) - bd.Pos(-2, -9, 0) * bd.Box(20, 20, 7.2)
+    for shape in (bar, node, box, cut):
+        for side, moved in ((1, shape), (-1, bd.Pos(*(-30 * normal)) * shape)):
+            faces = subshapes(moved.wrapped, TopAbs_FACE)
+            exact = separation(moved.wrapped, plane)
+            assert np.sign(exact) == side
+            assert face_separation(faces, plane, side) == pytest.approx(exact, abs=1e-9)
+
+
 # --------------------------------------------------------------------------- end to end
 
 # The foot-and-ankle scan gets a sleeve on the foot (too little leg above the malleoli); its bars come

@@ -21,6 +21,7 @@ All lengths mm, volumes mm^3.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -235,35 +236,106 @@ def face_separation(faces: Sequence[TopoDS_Shape], plane: SplitPlane, side: int)
     """:func:`separation` of the part that ``faces`` bound on ``side`` (+1 top, -1 bottom), exact, doing
     the costly distance only where it can decide: a planar face parallel to the split plane lies at
     the distance of any of its points, and a face whose bounding box keeps farther than the nearest of
-    those cannot be nearer; BRepExtrema measures the rest."""
+    those cannot be nearer. Of the rest, a face of a plane, cylinder or cone comes nearest on its
+    boundary (the height over the plane is linear along the surface's straight lines), a sphere on its
+    boundary or at its point nearest the plane, if that lies in the face; lines, circles and ellipses
+    are measured in closed form (:func:`_edge_low`). BRepExtrema measures the faces left."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepAdaptor import BRepAdaptor_Surface
-    from OCP.GeomAbs import GeomAbs_Plane
-    from OCP.TopAbs import TopAbs_VERTEX
+    from OCP.BRepTopAdaptor import BRepTopAdaptor_FClass2d
+    from OCP.GeomAbs import GeomAbs_Cone, GeomAbs_Cylinder, GeomAbs_Plane, GeomAbs_Sphere
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Pnt2d
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_OUT, TopAbs_VERTEX
     from OCP.TopExp import TopExp_Explorer
     from OCP.TopoDS import TopoDS
 
-
     faces = list(faces)
+    n, p0 = np.asarray(plane.normal, float), np.asarray(plane.point, float)
     nearest = float("inf")
-    rest = []
+    rest, kinds = [], []
     for f in faces:
         surface = BRepAdaptor_Surface(f)
-        if surface.GetType() == GeomAbs_Plane:
+        kind = surface.GetType()
+        if kind == GeomAbs_Plane:
             normal = np.array(surface.Plane().Axis().Direction().Coord())
             if abs(abs(float(normal @ plane.normal)) - 1.0) < 1e-12:
                 vertex = TopoDS.Vertex_s(TopExp_Explorer(f, TopAbs_VERTEX).Current())
                 nearest = min(nearest, side * float(plane.signed_distance(np.array(BRep_Tool.Pnt_s(vertex).Coord()))))
                 continue
         rest.append(f)
+        kinds.append((kind, surface))
     if rest:
         boxes = face_boxes(rest)
         centre, extent = 0.5 * (boxes[:, :3] + boxes[:, 3:]), 0.5 * (boxes[:, 3:] - boxes[:, :3])
         low = side * ((centre - plane.point) @ plane.normal) - extent @ np.abs(plane.normal)
-        open_ = [f for f, lo in zip(rest, low) if lo < nearest]
-        if open_:
-            nearest = min(nearest, side * separation(compound(open_), plane))
+        measure = []  # faces for BRepExtrema
+        for f, (kind, surface), lo in zip(rest, kinds, low.tolist()):
+            if lo >= nearest:
+                continue
+            value = None
+            if kind in (GeomAbs_Plane, GeomAbs_Cylinder, GeomAbs_Cone, GeomAbs_Sphere):
+                edges = [_edge_low(TopoDS.Edge_s(e), n, p0, side) for e in subshapes(f, TopAbs_EDGE)]
+                if edges and all(e is not None for e in edges):
+                    value = min(edges)
+                    if kind == GeomAbs_Sphere:
+                        sphere = surface.Sphere()
+                        c = np.array(sphere.Location().Coord())
+                        lowest = side * float((c - p0) @ n) - sphere.Radius()
+                        if lowest < value:
+                            q = c - side * sphere.Radius() * n
+                            uv = GeomAPI_ProjectPointOnSurf(gp_Pnt(*q.tolist()), BRep_Tool.Surface_s(f))
+                            u, v = uv.LowerDistanceParameters()
+                            state = BRepTopAdaptor_FClass2d(TopoDS.Face_s(f), 1e-7).Perform(gp_Pnt2d(u, v), True)
+                            if state != TopAbs_OUT:
+                                value = lowest
+            if value is None:
+                measure.append(f)
+            else:
+                nearest = min(nearest, value)
+        if measure:
+            nearest = min(nearest, side * separation(compound(measure), plane))
     return side * nearest
+
+
+def _edge_low(edge, normal: np.ndarray, point: np.ndarray, side: int) -> float | None:
+    """The least height (mm, times ``side``) over the plane (``normal``, ``point``) along a line, circle
+    or ellipse edge, exact (an arc's ``h0 + A cos t + B sin t`` at its minimum, if in its range, or
+    an end), or at a degenerate edge's point; None for other curves."""
+    from OCP.BRepAdaptor import BRepAdaptor_Curve
+    from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Line
+
+    from OCP.BRep import BRep_Tool
+    from OCP.TopExp import TopExp
+
+    def height(p) -> float:
+        return side * float((np.array(p.Coord()) - point) @ normal)
+
+    if BRep_Tool.Degenerated_s(edge):  # a sphere's pole: one point
+        return height(BRep_Tool.Pnt_s(TopExp.FirstVertex_s(edge)))
+    curve = BRepAdaptor_Curve(edge)
+    kind = curve.GetType()
+    if kind not in (GeomAbs_Line, GeomAbs_Circle, GeomAbs_Ellipse):
+        return None
+    t0, t1 = curve.FirstParameter(), curve.LastParameter()
+
+    ends = min(height(curve.Value(t0)), height(curve.Value(t1)))
+    if kind == GeomAbs_Line:
+        return ends
+    if kind == GeomAbs_Circle:
+        conic = curve.Circle()
+        a = b = conic.Radius()
+    else:
+        conic = curve.Ellipse()
+        a, b = conic.MajorRadius(), conic.MinorRadius()
+    frame = conic.Position()  # point(t) = centre + a cos t X + b sin t Y
+    big_a = side * a * float(np.array(frame.XDirection().Coord()) @ normal)
+    big_b = side * b * float(np.array(frame.YDirection().Coord()) @ normal)
+    t_min = math.atan2(-big_b, -big_a)
+    t_min = t0 + (t_min - t0) % (2.0 * math.pi)
+    if t_min <= t1:
+        return min(ends, height(conic.Location()) - math.hypot(big_a, big_b))
+    return ends
 
 
 def hole_radii(holder: Any) -> list[float]:
