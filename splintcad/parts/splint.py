@@ -59,6 +59,7 @@ from .skin import OFFSET_TOLERANCE_MM, SkinDistance, lattice_clearance, lift_lat
 from .split import (
     COAXIAL_TOL_MM,
     VOLUME_REL_ERROR,
+    FaceBoxes,
     coaxiality,
     common_volume,
     face_separation,
@@ -342,13 +343,14 @@ def make_splint(
         parts.append(part)
     holder_facts = []
     worst = 0.0
+    near = {k: FaceBoxes(cut["near"][k]) for k in PART_NAMES}  # boxes made once for all the holes
     for p, h, fitted in zip(placements, placed, conform_facts):
         facts = {**p.as_dict(), **fitted}
         facts["template"] = h.name
         facts["hole_axes"] = [{"point": list(a), "direction": list(d)} for a, d in h.hole_axes]
         radii = hole_radii(h.template)
         if h.template.straddles_split and h.hole_axes and radii:
-            co = coaxiality(cut["near"]["top"], cut["near"]["bottom"], h.hole_axes[0], radii)
+            co = coaxiality(near["top"], near["bottom"], h.hole_axes[0], radii)
             facts["coaxiality"] = co
             if min(co["found_top"], co["found_bottom"]) == 0:
                 raise StageError(f"{p.name}: a half lost its hole (found top {co['found_top']}, "
@@ -361,7 +363,7 @@ def make_splint(
     dropped = sum(sum(v) for v in cut["dropped"].values())
     # No common volume: each part lies wholly on its side of the gap (exact distances from the plane;
     # after a local split, of the faces it made: the others lie beyond the gap by their boxes).
-    apart = ({k: face_separation(subshapes(cut["near"][k], TopAbs_FACE), plane, sign)
+    apart = ({k: face_separation(near[k].faces, plane, sign)
               for k, sign in zip(PART_NAMES, (1, -1))} if cut["method"] == "local"
              else {k: separation(cut["near"][k], plane) for k in PART_NAMES})
     half_gap = 0.5 * params.split_gap_mm

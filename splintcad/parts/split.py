@@ -176,28 +176,22 @@ def split(shape: TopoDS_Shape, plane: SplitPlane, gap_mm: float = 0.3) -> SplitR
 
 def hole_axes_in(shape: Any, axis: tuple, radii: Sequence[float], near_mm: float,
                  tol_mm: float = 1e-3, reach_mm: float = 30.0) -> list[tuple]:
-    """Axes of the cylindrical faces of ``shape`` (build123d or OCCT) with one of ``radii``
-    whose axis lies within ``near_mm`` (and 1 degree) of ``axis`` (point, direction).
+    """Axes of the cylindrical faces of ``shape`` (build123d or OCCT, or a :class:`FaceBoxes` of it)
+    with one of ``radii`` whose axis lies within ``near_mm`` (and 1 degree) of ``axis`` (point, direction).
 
     Only faces whose bounding box comes within ``reach_mm`` of the axis point
-    are looked at (OCCT's own face walk: a splint part has thousands of faces).
+    are looked at (a splint part has thousands of faces: give a :class:`FaceBoxes`
+    when asking about several axes, so the boxes are made once).
     """
-    from OCP.Bnd import Bnd_Box
     from OCP.BRepAdaptor import BRepAdaptor_Surface
-    from OCP.BRepBndLib import BRepBndLib
     from OCP.GeomAbs import GeomAbs_Cylinder
-    from OCP.TopAbs import TopAbs_FACE
 
-    wrapped = shape.wrapped if hasattr(shape, "wrapped") else shape
+    index = shape if isinstance(shape, FaceBoxes) else FaceBoxes(shape)
     centre = np.asarray(axis[0], float)
+    gap = np.maximum(np.maximum(index.boxes[:, :3] - centre, centre - index.boxes[:, 3:]), 0.0)
     found = []
-    for face in subshapes(wrapped, TopAbs_FACE):
-        box = Bnd_Box()
-        BRepBndLib.Add_s(face, box)
-        lo, hi = np.array(box.CornerMin().Coord()), np.array(box.CornerMax().Coord())
-        if np.linalg.norm(np.maximum(np.maximum(lo - centre, centre - hi), 0.0)) > reach_mm:
-            continue
-        surface = BRepAdaptor_Surface(face)
+    for k in np.flatnonzero(np.linalg.norm(gap, axis=1) <= reach_mm).tolist():
+        surface = BRepAdaptor_Surface(index.faces[k])
         if surface.GetType() != GeomAbs_Cylinder:
             continue
         cylinder = surface.Cylinder()
@@ -209,6 +203,18 @@ def hole_axes_in(shape: Any, axis: tuple, radii: Sequence[float], near_mm: float
         if offset < near_mm and angle < 1.0:
             found.append(a)
     return found
+
+
+class FaceBoxes:
+    """The faces of a shape (OCCT's order) and their bounding boxes ((n, 6) mm, as
+    :func:`splintcad.parts.local_split.face_boxes`), made once for several look-ups."""
+
+    def __init__(self, shape: Any):
+        from OCP.TopAbs import TopAbs_FACE
+
+        wrapped = shape.wrapped if hasattr(shape, "wrapped") else shape
+        self.faces = subshapes(wrapped, TopAbs_FACE)
+        self.boxes = face_boxes(self.faces).reshape(-1, 6)
 
 
 def separation(shape: TopoDS_Shape, plane: SplitPlane) -> float:
