@@ -29,6 +29,7 @@ def test_step_is_mm_and_named(part, tmp_path):
     text = path.read_text(errors="replace")
     assert "PRODUCT('splint'" in text
     assert ".MILLI." in text
+    assert "PCURVE" not in text and "EDGE_CURVE" in text  # 3D curves only: a third of the file
     again = export_step(part, tmp_path / "again.step").read_text(errors="replace")
     assert again == text  # fixed timestamp: same shape, same file
     from build123d import import_step
