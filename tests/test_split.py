@@ -278,7 +278,9 @@ def check_pickle(s: Splint) -> None:
     back = pickle.loads(pickle.dumps(s))
     assert [p.label for p in back.parts] == ["top", "bottom"] and back.report == s.report
     for a, b in zip(back.parts, s.parts):
-        assert a.volume == pytest.approx(b.volume, rel=1e-9)
+        # Through BRep text the lattice's B-spline hub faces (direct hubs of bars of different radii)
+        # move the volume a little: the example's lattice solid alone comes back 9e-10 (relative) lighter.
+        assert a.volume == pytest.approx(b.volume, rel=1e-8)
     for a, b in zip(back.holders, s.holders):
         assert a.part.volume == pytest.approx(b.part.volume, rel=1e-9) and a.hole_axes == b.hole_axes
         assert tuple(a.location.position) == pytest.approx(tuple(b.location.position))
