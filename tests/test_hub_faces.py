@@ -129,7 +129,7 @@ def test_hubs_with_bars_of_different_radii_are_built_directly(ratio):
     workers.install_bars(bars)
     mixed = [v for v in range(len(bars.nodes)) if np.ptp(bars.bar_radius[(bars.edges == v).any(axis=1)]) > 0]
     assert len(mixed) >= 6
-    for node in mixed:
+    for node in mixed[::2]:  # half of them against OCCT's fuse (CI time); the whole solid is checked below
         body = _closed_hub(bars, node, cut)
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, None)).volume_mm3
         assert occ.is_valid(body), node
@@ -212,6 +212,20 @@ def test_a_tight_cluster_is_built_from_its_hubs_faces(tight):
     assert len(shells) == 1 and occ.is_valid(closed)
     assert abs(occ.volume_and_centre(closed)[0]) == pytest.approx(vol, rel=1e-6)
     assert hubs.run_cluster(hubs.ClusterJob(nodes, cut, True, None)).brep == text  # deterministic
+
+
+def test_a_tight_cluster_with_bars_of_different_radii_is_built_from_its_hubs_faces():
+    """Every fourth bar of the tight lattice thicker: its direct hubs' faces still split and close
+    into the cluster, the volume of the mesh union of its primitives."""
+    lattice = cylinder_lattice(4, 3, 6.0, 20.0)
+    radius = np.full(len(lattice.edges), 2.0)
+    radius[::4] = 2.4
+    bars = prepare_bars(lattice, radius)
+    workers.install_bars(bars)
+    nodes = np.arange(len(bars.nodes))
+    res = hubs.run_cluster(hubs.ClusterJob(nodes, hub_plan.plan_cuts(bars), True, None))
+    assert res.way == "faces" and res.direct_hubs == len(nodes)
+    assert res.volume_mm3 == pytest.approx(res.mesh_volume_mm3, rel=1e-3)
 
 
 def test_a_tight_cluster_is_fused_from_direct_hubs(tight, monkeypatch):

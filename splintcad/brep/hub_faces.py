@@ -452,6 +452,8 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
             first_lo = uv_all[:, 0, 0] - 1e-9
         poles, err_uv = _bezier_poles(uv_all)
         ok = (err_uv * scale[own, None]).max(axis=(1, 2)) <= FIT_ERROR_MM
+        if level == 0:  # most curves: one span
+            single = ok
         for i in np.nonzero(ok)[0].tolist():
             done[own[i]].append((a[i], b[i], poles[i], uv_all[i]))
         miss = ~ok & ~failed[own]
@@ -465,6 +467,10 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
         own, a, b = np.tile(own[miss], 2), np.concatenate([a[miss], mid[miss]]), np.concatenate([mid[miss], b[miss]])
     out = []
     for i in range(m):
+        if single[i]:
+            _, _, poles_i, uv_i = done[i][0]
+            out.append((_spline([(poles_i, t0[i], t1[i])]), uv_i[::2]))
+            continue
         if failed[i]:
             out.append(_fit_occt(curves[i], t0[i], t1[i], surfs[i], first_lo[i]))
             continue

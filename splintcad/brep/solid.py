@@ -63,8 +63,9 @@ class SolidResult:
             ``cluster_nodes`` (nodes whose hubs are fused with others'),
             ``direct_hubs`` (one-node hubs built without a boolean), ``hubs_s``, ``sew_s``.
         face_volumes: what each face of ``part`` (OCCT's face order) adds to its volume (mm^3, from
-            the origin, integrated to 1e-3 each by the workers), when the route measured them; the
-            split uses them for the faces it leaves as they are.
+            the origin: a directly built hub's faces in closed form, a fused cluster's integrated to
+            1e-3 each, by the workers), when the route measured them; the split uses them for the
+            faces it leaves as they are.
     """
 
     part: object
