@@ -230,7 +230,10 @@ def plan_clusters(bars: BarSet, cut: np.ndarray, clearance_mm: float = CLEARANCE
     prim = np.concatenate([piece, 2 * len(e) + np.arange(n)])  # the primitive of every sample
     pairs = cKDTree(pts).query_pairs(2 * float(rad.max()) + clearance_mm + s, output_type="ndarray")
     pair = prim[pairs]
-    pair = np.unique(np.sort(pair[own[pair[:, 0]] != own[pair[:, 1]]], axis=1), axis=0)  # candidates, each once
+    pair = np.sort(pair[own[pair[:, 0]] != own[pair[:, 1]]], axis=1)
+    n_prim = len(own)  # candidates, each once (as int keys: np.unique of rows is 30x slower)
+    key = np.unique(pair[:, 0].astype(np.int64) * n_prim + pair[:, 1])
+    pair = np.stack([key // n_prim, key % n_prim], axis=1)
     i, j = pair[:, 0], pair[:, 1]
     ends_i = np.where(bar_of[i, None] >= 0, e[np.maximum(bar_of[i], 0)], own[i, None])  # a sphere: its node
     ends_j = np.where(bar_of[j, None] >= 0, e[np.maximum(bar_of[j], 0)], own[j, None])
