@@ -58,6 +58,13 @@ build (a pcurve that will not fit, an arc shared inconsistently, a thin bar's
 patch leaving the sphere) raises :class:`NotDirect`; the caller fuses those
 hubs with a boolean instead.
 
+What each face adds to the volume of a solid it bounds ((1/3) of the flux of
+x through it, as BRepGProp integrates a face) is known in closed form too: a
+bar's face is a 1D integral over u between its envelope and its cut
+(:meth:`_Hub.bar_volumes`), a sphere face's area and vector area line integrals
+over its boundary in the sphere's (u, v) plane (Green's theorem,
+:meth:`_Hub._use_fluxes`); ``hubs.run_direct`` reports them for the split.
+
 The caller (``hubs.fuse_hubs``) checks the whole solid (BRepCheck, solid count,
 volume against the mesh union), so a mistake here cannot pass silently.
 """
