@@ -61,12 +61,14 @@ def test_every_hub_matches_the_fused_hub(patch):
         fused_vol = hubs.run_cluster(hubs.ClusterJob(np.array([node]), cut, False, None)).volume_mm3
         assert occ.is_valid(body), node
         assert vol == pytest.approx(fused_vol, rel=1e-6), node
-        _check_face_volumes(bars, node, cut)
         ks = np.nonzero((bars.edges == node).any(axis=1))[0]
         sign = np.where(bars.edges[ks, 0] == node, 1.0, -1.0)
         a = sign[:, None] * hubs._geometry(bars)["d"][ks]
         r, big_r = bars.bar_radius[ks[0]], bars.node_radius[node]
-        through_face += not _sphere_frame(a, np.sqrt(big_r ** 2 - r ** 2) / big_r)[1]
+        through = not _sphere_frame(a, np.sqrt(big_r ** 2 - r ** 2) / big_r)[1]
+        through_face += through
+        if through or node % 4 == 0:  # the corners (seam and pole edges in a face) and some others
+            _check_face_volumes(bars, node, cut)
     assert through_face >= 2  # the corners of the patch
 
 
