@@ -56,7 +56,8 @@ def cached_build(tmp_path_factory):
 
     Tests of different modules that need the same build of the same scan share
     it (each full build costs tens of seconds). ``source`` is ``"example"`` or a
-    path; a missing path skips the test.
+    path; a missing path skips the test. A build that fails raises its error
+    again for every test that asks for it, without building again.
     """
     from splintcad.params import DesignParams
     from splintcad.pipeline import build
@@ -69,7 +70,12 @@ def cached_build(tmp_path_factory):
         key = (str(source), tuple(sorted(design.items())))
         if key not in cache:
             out = tmp_path_factory.mktemp("build")
-            cache[key] = build(source, out, DesignParams(**design), progress=None)
+            try:
+                cache[key] = build(source, out, DesignParams(**design), progress=None)
+            except Exception as exc:  # a failed build is not run again: its error is raised again
+                cache[key] = exc
+        if isinstance(cache[key], Exception):
+            raise cache[key]
         return cache[key]
 
     return get

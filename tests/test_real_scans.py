@@ -1,13 +1,15 @@
 """The development set of real limb scans (../shared/data/scans/, see its README).
 
-Every scan but the unitless hand model and the socket goes through the front end (load ..
+Every scan but the unitless hand model goes through the front end (load ..
 optimize) with the default parameters: a closed, clean offset and a lattice
-with no closed hole; two of them (the ones the parts tests build too, through
-``cached_build``) are built whole: each part one valid solid. The hand model is
-refused under ``units=auto`` (with the size each unit would give) and goes
-through with ``scale_mm_per_unit=0.1``; the socket (a thin shell scanned inside and
-out) is refused. A scan moved 1e6 mm away gives the same
-lattice. Skipped when ../shared is absent; the builds are slow.
+with no closed hole; each is built whole (``cached_build``, shared with the
+parts tests): each part one valid solid, no closed hole in the final lattice
+(after the rim band and the clearance stage), the skin clearance of bars,
+nodes and holders in report.json within what the splint stage requires. The
+hand model is refused under ``units=auto`` (with the size each unit would
+give) and goes through with ``scale_mm_per_unit=0.1``; the cast (a thin shell
+scanned inside and out) is built on its outer wall. A scan moved 1e6 mm away
+gives the same lattice. Skipped when ../shared is absent; the builds are slow.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SCANS = SHARED_DATA / "scans"
 HANDMOLD = SCANS / "hand_forearm_handmold.stl"
 DEV_SCANS = ["foot_ankle_kiri_1.stl", "foot_ankle_scandiff.stl", "forearm_hand_fabcare.obj",
-             "forearm_segment_meshtbd.stl", "lowerleg_foot_kiri_2.stl", "transradial_stump_npulse.stl"]
-# A socket (two walls 2.5 mm apart, open along one side), not a limb: refused at load.
+             "forearm_segment_meshtbd.stl", "lowerleg_foot_kiri_2.stl", "transradial_stump_npulse.stl",
+             "transhumeral_positive_sts.stl"]
+# A plaster cast (two walls 2.3 mm apart, open along one side): built on its outer wall.
 SOCKET = SCANS / "transhumeral_positive_sts.stl"
 
 
@@ -54,12 +57,17 @@ def test_handmold_units_error_from_the_command_line(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_a_socket_shell_is_refused():
-    from splintcad.mesh.scan import load_scan
+def test_a_cast_shell_loads_as_its_outer_wall():
+    """The cast's inner wall is dropped (counted, with the reason); what is left is a limb's surface,
+    not a 2.3 mm shell, and holds the inner wall inside it."""
+    from splintcad.mesh.scan import fan_caps, load_scan
 
-    with pytest.raises(InputError, match=r"thin shell: .*\(2\.\d mm thick on average.*cast or socket") as err:
-        load_scan(_need(SOCKET))
-    assert str(SOCKET) in str(err.value)
+    mesh, rep = load_scan(_need(SOCKET))
+    assert rep.shell_faces_removed > 10_000 and "outer wall kept" in rep.shell_reason
+    assert "2.3 mm thick" in rep.shell_reason
+    capped = fan_caps(mesh)[0]
+    assert 2.0 * capped.volume / mesh.area > 20.0  # mean thickness of a limb, mm
+    assert rep.open_rims >= 2 and rep.limb_extent_mm[0] > 150
 
 
 # Stages of other issues: a build stopping there skips (naming it) rather than fails here.
@@ -70,6 +78,8 @@ OTHER_STAGES = ("splintcad/mesh/landmarks.py", "splintcad/mesh/trim.py", "splint
 def _skip_if_other_stage(exc: Exception, source) -> None:
     import traceback
 
+    if "from the skin" in str(exc):  # the clearance stage's (parts/skin.py) shortfall, found by the splint stage
+        return
     where = "".join(traceback.format_tb(exc.__traceback__))
     for stage in OTHER_STAGES:
         if stage in where:
@@ -115,12 +125,32 @@ def _check_front_end(state) -> None:
     assert len(trimesh.Trimesh(state.lattice.vertices, state.lattice.faces).split(only_watertight=False)) == 1
 
 
+def _check_front_end_report(result) -> None:
+    """What :func:`_check_front_end` checks, from a full build's report and lattice."""
+    stages = result.report["stages"]
+    offset = stages["offset"]
+    assert offset["self_intersecting_faces"] <= 1e-4 * offset["faces"] and offset["face_deviation_max_mm"] < 0.5
+    opt = stages["optimize"]
+    assert opt["after"]["closed_holes"] == 0 and opt["after"]["q_min"] >= opt["before"]["q_min"] - 1e-12, opt
+    assert len(result.draft.boundary_loops) >= 2
+    assert len(trimesh.Trimesh(result.lattice.vertices, result.lattice.faces).split(only_watertight=False)) == 1
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", DEV_SCANS)
-def test_dev_scan_front_end(name):
-    state = _front_end(SCANS / name)
-    assert state.repair.units_inferred
-    _check_front_end(state)
+def test_dev_scan_front_end(cached_build, name):
+    """From the scan's full build (shared); a build that stops after the front end is run to optimize alone."""
+    from splintcad.errors import SplintError
+
+    try:
+        result = cached_build(_need(SCANS / name))
+    except SplintError:
+        state = _front_end(SCANS / name)
+        assert state.repair.units_inferred
+        _check_front_end(state)
+        return
+    assert result.scan is not None and result.report["stages"]["load"]["repair"]["units_inferred"]
+    _check_front_end_report(result)
 
 
 @pytest.mark.slow
@@ -143,15 +173,25 @@ def _built(cached_build, source):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["foot_ankle_kiri_1.stl", "lowerleg_foot_kiri_2.stl"])
+@pytest.mark.parametrize("name", DEV_SCANS)
 def test_dev_scan_builds_a_splint(cached_build, name):
-    """The two scans the parts tests build too (the build is shared)."""
+    """Each dev scan built whole with the default parameters (the build is shared with the parts
+    tests): two parts, each one valid solid; no closed hole in the final lattice (rim bars and the
+    clearance stage's flips and lifts included); bars, nodes and holders clear the skin as far as
+    the splint stage requires, from report.json."""
+    from splintcad.lattice.measure import measure
+
     result = _built(cached_build, _need(SCANS / name))
     parts = result.splint.parts
     assert sorted(p.label for p in parts) == ["bottom", "top"]
     for part in parts:
         assert len(part.solids()) == 1 and part.is_valid, part.label
-    assert result.report["stages"]["optimize"]["after"]["closed_holes"] == 0
+    stages = result.report["stages"]
+    assert stages["clearance"]["closed_holes_after"] == 0
+    assert measure(result.lattice).closed_holes == 0
+    skin = stages["splint"]["skin_clearance"]
+    assert min(skin["bars_mm"], skin["nodes_mm"]) >= skin["required_lattice_mm"] - 1e-6, skin
+    assert skin["holders_mm"] >= skin["required_holders_mm"] - 1e-6, skin
 
 
 @pytest.mark.slow

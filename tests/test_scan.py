@@ -187,11 +187,26 @@ def test_bad_files_name_the_file(tmp_path):
         assert str(path) in str(err.value) and problem in str(err.value)
 
 
-def test_a_thin_shell_is_refused_a_solid_is_not():
-    """A tube with 2.5 mm walls (a cast or socket scanned inside and out) encloses too little."""
+def test_a_thin_shell_is_built_on_its_outer_wall():
+    """A tube with 2.5 mm walls (a cast scanned inside and out, its rims square) parts at its rims'
+    creases into two nested walls: the outer one is kept, the inner one and the rims counted."""
     shell = trimesh.creation.annulus(r_min=27.5, r_max=30.0, height=200.0, sections=64)
-    with pytest.raises(InputError, match=r"thin shell.*\(2\.\d mm thick on average") as err:
+    mesh, rep = prepare_scan(shell, source="cast.stl")
+    radius = np.linalg.norm(mesh.vertices[:, :2] - mesh.vertices[:, :2].mean(axis=0), axis=1)
+    assert radius.min() > 29.9 and radius.max() < 30.1  # the outer wall only
+    assert rep.shell_faces_removed == len(shell.faces) - 2 * 64 and rep.open_rims == 2  # 2 x 64 outside
+    assert "outer wall kept" in rep.shell_reason and "2.5 mm thick" in rep.shell_reason
+    mesh, rep = prepare_scan(trimesh.creation.cylinder(radius=30.0, height=200.0, sections=64))
+    assert rep.units == "mm" and rep.watertight and rep.shell_faces_removed == 0 and not rep.shell_reason
+
+
+def test_a_thin_shell_without_separate_walls_is_refused():
+    """A 2.5 mm shell whose rims are rounded (no crease between its walls) cannot be parted: refused."""
+    ends = [(28.75 + 1.25 * np.cos(a), z + 1.25 * np.sin(a) * s_)
+            for z, s_, angles in ((200.0, 1, np.linspace(0, np.pi, 9)), (0.0, -1, np.linspace(np.pi, 0, 9)))
+            for a in angles]
+    profile = np.array(ends + [ends[0]])
+    shell = trimesh.creation.revolve(profile, sections=64)
+    with pytest.raises(InputError, match=r"thin shell.*\(2\.\d mm thick on average.*do not part") as err:
         prepare_scan(shell, source="socket.stl")
     assert "socket.stl" in str(err.value)
-    mesh, rep = prepare_scan(trimesh.creation.cylinder(radius=30.0, height=200.0, sections=64))
-    assert rep.units == "mm" and rep.watertight

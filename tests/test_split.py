@@ -183,9 +183,7 @@ def test_gap_volume_is_the_slab():
 # The foot-and-ankle scan gets a sleeve on the foot (too little leg above the malleoli); its bars come
 # up to 4.1 mm into the skin where that sleeve crosses the instep (issue 16, open): strict, so the
 # test says when it is fixed.
-REAL_SCANS = ["lowerleg_foot_kiri_2.stl",
-              pytest.param("foot_ankle_kiri_1.stl", marks=pytest.mark.xfail(
-                  strict=True, reason="a sleeve on the foot comes up to 4.1 mm into the skin (issue 16)"))]
+REAL_SCANS = ["lowerleg_foot_kiri_2.stl", "foot_ankle_kiri_1.stl"]
 
 
 def built(cached_build, source):

@@ -26,9 +26,13 @@ Real scans come with every defect a triangle soup can have. In this order:
    choice. Every other piece (debris, plates, loose text) is dropped.
 5. Winding made coherent, oriented outward, holes up to ``SMALL_HOLE_PERIMETER_MM``
    around filled; larger holes are the scan's open cuts (rims), which
-   the offset stage caps. A piece that encloses too little volume for its area
-   (``MIN_MEAN_THICKNESS_MM``) is a thin shell, a cast or socket scanned inside
-   and out, and is refused: its inner wall would be splinted too.
+   the offset stage caps (MeshLab's hole filling may close a large rim next to
+   a small hole: then the small ones get fans of their own). A piece that
+   encloses too little volume for its area (``MIN_MEAN_THICKNESS_MM``) is a thin
+   shell, a cast or socket scanned inside and out: its outer wall is kept
+   (:func:`outer_wall`; its inner wall would be splinted too), counted and
+   reasoned in ``ScanRepair.shell_faces_removed`` and ``shell_reason``, or it
+   is refused when its walls do not part.
 6. Scans above ``DENSE_FACES`` triangles are decimated to that many (quadric
    edge collapse, rims kept), so later stages' time follows the limb's size,
    not the scanner's resolution.
@@ -50,6 +54,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import igl
 import numpy as np
 import pymeshlab
 import trimesh
@@ -76,6 +81,10 @@ DENSE_FACES = 200_000
 # Twice the enclosed volume over the area: about the radius of a tube-shaped limb (dev scans 22-69 mm);
 # a thin-walled cast or socket scanned inside and out encloses only its wall (2.3 mm on the dev set).
 MIN_MEAN_THICKNESS_MM = 8.0
+# A thin shell's walls meet at its rims in creases this sharp (degrees) or sharper; its walls are smooth.
+SHELL_CREASE_DEG = 60.0
+# A wall is a sheet of at least this share of the shell's area.
+SHELL_WALL_AREA = 0.2
 FRAME_QUANTUM = 2.0**-20  # coordinates of work are rounded to this fraction of the frame's step
 
 
@@ -103,6 +112,8 @@ class ScanRepair:
     limb_extent_mm: tuple[float, float, float]  # length, width, thickness along principal axes
     origin_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # file-frame position of the local origin
     unit_sizes_mm: dict = field(default_factory=dict)  # auto: limb length x width in each unit
+    shell_faces_removed: int = 0  # a thin shell (a cast scanned inside and out): faces of all but its outer wall
+    shell_reason: str = ""  # why and how the outer wall was taken, when it was
 
     def as_dict(self) -> dict:
         return self.__dict__.copy()
@@ -334,13 +345,17 @@ def _boundary_loops(mesh: trimesh.Trimesh) -> np.ndarray:
     return np.bincount(comp, np.linalg.norm(v[boundary[:, 1]] - v[boundary[:, 0]], axis=1))
 
 
-def fan_caps(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
+def fan_caps(mesh: trimesh.Trimesh, only: np.ndarray | None = None) -> tuple[trimesh.Trimesh, int]:
     """``mesh`` with every rim closed by a fan of triangles to the rim's centroid.
 
     Needs no manifold rim (each boundary edge gets its own triangle), so it also
-    closes rims that touch at a vertex; returns (capped mesh, triangles added).
+    closes rims that touch at a vertex; with ``only`` (a mask over the rims in
+    :func:`boundary_components`' order) just those. Returns (capped mesh, triangles added).
     """
     boundary, comp = boundary_components(mesh)
+    if only is not None and len(boundary):
+        keep = np.asarray(only, bool)[comp]
+        boundary, comp = boundary[keep], np.unique(comp[keep], return_inverse=True)[1].ravel()
     if len(boundary) == 0:
         return mesh, 0
     v = np.asarray(mesh.vertices, float)
@@ -381,7 +396,13 @@ def _orient_and_fill(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict]:
                 ms.meshing_repair_non_manifold_edges(method="Remove Faces")
             _split_non_manifold_vertices(ms)
             candidate = _trimesh(ms)
-            filled = len(perimeters) - len(_boundary_loops(candidate))
+            left = _boundary_loops(candidate)
+            # MeshLab may close a large rim too when it shares a face with a small hole's selection (a cast's
+            # window next to a pin hole): then the small holes get fans of their own instead.
+            if np.count_nonzero(left > SMALL_HOLE_PERIMETER_MM) < np.count_nonzero(~small):
+                candidate = fan_caps(out, only=small)[0]
+                left = _boundary_loops(candidate)
+            filled = len(perimeters) - len(left)
             out = candidate
         except pymeshlab.PyMeshLabException:
             filled = 0  # MeshLab refuses rims it cannot walk; the offset's fans close them
@@ -402,6 +423,46 @@ def _decimate(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
                                                 preservenormal=True, preservetopology=True,
                                                 optimalplacement=True, qualitythr=0.3)
     return _trimesh(ms), len(mesh.faces)
+
+
+def outer_wall(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, dict] | None:
+    """The outer wall of a thin shell (a cast or positive scanned inside and out), or None.
+
+    Such a shell is two nested sheets, the outer and the inner surface of its
+    wall, joined at its rims by narrow bands that meet both in sharp creases.
+    Cut along every crease sharper than :data:`SHELL_CREASE_DEG` (trimesh's
+    face adjacency angles), the surface falls apart into its sheets and the
+    bands; the walls are the sheets of at least :data:`SHELL_WALL_AREA` of the
+    area. The outer one is the wall that encloses the others (generalised
+    winding number, libigl's fast winding number of the wall with its open
+    rims capped, above one half at their faces): not the larger, as the inner
+    wall with a flap or fold can be. Returns the outer wall and facts (the
+    walls' areas, the share of the others it encloses), or None when the
+    shell does not part into two nested walls.
+    """
+    adjacency = mesh.face_adjacency[mesh.face_adjacency_angles < np.radians(SHELL_CREASE_DEG)]
+    labels = trimesh.graph.connected_component_labels(adjacency, node_count=len(mesh.faces))
+    areas = np.bincount(labels, mesh.area_faces)
+    walls = [int(k) for k in np.argsort(-areas, kind="stable") if areas[k] >= SHELL_WALL_AREA * areas.sum()]
+    if len(walls) < 2:
+        return None
+    sheets = [mesh.submesh([np.flatnonzero(labels == k)], append=True, repair=False) for k in walls]
+    enclosed = []
+    for i, sheet in enumerate(sheets):
+        capped = fan_caps(sheet)[0]
+        others = [o for j, o in enumerate(sheets) if j != i]
+        centres = np.concatenate([o.triangles_center for o in others])
+        weights = np.concatenate([o.area_faces for o in others])
+        w = igl.fast_winding_number(np.asarray(capped.vertices, float), np.asarray(capped.faces, np.int64),
+                                    np.ascontiguousarray(centres, dtype=float))
+        enclosed.append(float(weights[np.abs(w) > 0.5].sum() / weights.sum()))
+    best = int(np.argmax(enclosed))
+    if enclosed[best] < 0.5:
+        return None
+    outer = sheets[best]
+    outer.remove_unreferenced_vertices()
+    return outer, {"walls": len(walls), "wall_areas_cm2": [round(float(areas[k]) / 100, 1) for k in walls],
+                   "enclosed_share": round(enclosed[best], 3)}
 
 
 def load_scan(path: str | os.PathLike, units: str = "auto",
@@ -475,11 +536,28 @@ def prepare_scan(mesh: trimesh.Trimesh, units: str = "auto", source: str | os.Pa
     thickness = 2.0 * enclosed / limb.area
     # Only a limb-sized piece can be told a shell: at wrong units every piece is "thin", and the size
     # check after loading names the units.
+    shell: dict = {}
     if thickness < MIN_MEAN_THICKNESS_MM and shapes[main].plausible(scale):
-        raise InputError(source, f"the limb piece is a thin shell: it encloses {enclosed / 1000:.0f} cm3 with "
-                                 f"{limb.area / 100:.0f} cm2 of surface ({thickness:.1f} mm thick on average, a limb "
-                                 f"is {MIN_MEAN_THICKNESS_MM:g} mm or more), like a cast or socket scanned inside "
-                                 f"and out: give the scan of the limb itself (or of the shell's outside only)")
+        refusal = (f"the limb piece is a thin shell: it encloses {enclosed / 1000:.0f} cm3 with "
+                   f"{limb.area / 100:.0f} cm2 of surface ({thickness:.1f} mm thick on average, a limb "
+                   f"is {MIN_MEAN_THICKNESS_MM:g} mm or more), like a cast or socket scanned inside "
+                   f"and out")
+        wall = outer_wall(limb)
+        if wall is None:
+            raise InputError(source, f"{refusal}, and its walls do not part into an outer and an inner one: give "
+                                     f"the scan of the limb itself (or of the shell's outside only)")
+        outer, facts = wall
+        outer, oriented = _orient_and_fill(outer)
+        kept = outer.volume if outer.is_watertight else fan_caps(outer)[0].volume
+        if 2.0 * kept / outer.area < MIN_MEAN_THICKNESS_MM:
+            raise InputError(source, f"{refusal}, and its outer wall alone is thin too "
+                                     f"({2.0 * kept / outer.area:.1f} mm): give the scan of the limb itself")
+        shell = {"shell_faces_removed": int(len(limb.faces) - len(outer.faces)),
+                 "shell_reason": (f"a thin shell ({thickness:.1f} mm thick on average: a cast or positive scanned "
+                                  f"inside and out): its outer wall kept ({facts['walls']} walls parted at creases "
+                                  f"sharper than {SHELL_CREASE_DEG:g} deg, areas {facts['wall_areas_cm2']} cm2; the "
+                                  f"one kept encloses {100 * facts['enclosed_share']:.0f} % of the others)")}
+        limb = outer
     limb, decimated_from = _decimate(limb)
     if len(limb.faces) < 100:
         raise InputError(source, f"only {len(limb.faces)} triangles after repair: not a scan")
@@ -488,5 +566,6 @@ def prepare_scan(mesh: trimesh.Trimesh, units: str = "auto", source: str | os.Pa
         sizes = {u: [round(k * s.extent[0], 1), round(k * s.extent[1], 1)] for u, k in UNIT_SCALE.items()}
     return limb, ScanRepair(units=units, units_inferred=inferred, scale_to_mm=scale, **done, **oriented,
                             decimated_from_faces=decimated_from, watertight=bool(limb.is_watertight),
-                            limb_extent_mm=tuple(round(scale * e, 3) for e in shapes[main].extent),
-                            origin_mm=tuple(float(c) for c in scale * shift), unit_sizes_mm=sizes)
+                            limb_extent_mm=tuple(round(e, 3) for e in (piece_shape(limb).extent if shell else
+                                                                       (scale * e for e in shapes[main].extent))),
+                            origin_mm=tuple(float(c) for c in scale * shift), unit_sizes_mm=sizes, **shell)

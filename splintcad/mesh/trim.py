@@ -186,7 +186,8 @@ def plan_region(scan: trimesh.Trimesh, axis: LimbAxis, profile: Profile, landmar
             edges = [floor, *cuts, axis.t_proximal]
             stretches = [(a + (JOINT_MARGIN_MM if i > 0 else 0.0), b - (JOINT_MARGIN_MM if i < len(cuts) else 0.0))
                          for i, (a, b) in enumerate(itertools.pairwise(edges))]
-            a, b = max(stretches, key=lambda s: s[1] - s[0])
+            # Longest once the cuts that keep clear of the scan's open rims are applied too.
+            a, b = max(stretches, key=lambda s: min(s[1], t_proximal) - max(s[0], t_distal))
             names = ", ".join(f"{j.name} at {j.t_mm:.0f} mm" for j in joints)
             t_distal, t_proximal = max(t_distal, a), min(t_proximal, b)
             if t_proximal - t_distal < MIN_STRETCH_MM:
@@ -345,17 +346,37 @@ def rim_ranges(rims: tuple[np.ndarray, ...], axis: LimbAxis) -> list[tuple[float
 
 
 def rim_limits(rims: tuple[np.ndarray, ...], axis: LimbAxis, params: DesignParams) -> tuple[float, float]:
-    """(lowest distal cut t, highest proximal cut t), mm, that keep clear of the open ``rims``
-    in the distal and the proximal half of the axis (a rim across the middle limits neither)."""
+    """(lowest distal cut t, highest proximal cut t), mm, that keep clear of the open ``rims``:
+    the ends of the longest stretch of the axis that no rim's axial extent, grown by ``offset +
+    RIM_CLEARANCE_MM``, reaches into (a scan cut at both ends: the stretch between its cuts; a
+    cast with a window along its side: the clear part beside the window). Unlimited (-inf,
+    inf) at an end of the scan with no rim there."""
     margin = params.offset_mm + RIM_CLEARANCE_MM
-    mid = 0.5 * (axis.t_distal + axis.t_proximal)
-    low, high = -np.inf, np.inf
-    for lo, hi in rim_ranges(rims, axis):
-        if hi < mid:
-            low = max(low, hi + margin)
-        elif lo > mid:
-            high = min(high, lo - margin)
-    return low, high
+    blocked = sorted((lo - margin, hi + margin) for lo, hi in rim_ranges(rims, axis))
+    if not blocked:
+        return -np.inf, np.inf
+    free, start = [], -np.inf
+    for lo, hi in blocked:
+        if lo > start:
+            free.append((start, lo))
+        start = max(start, hi)
+    free.append((start, np.inf))
+    clip = lambda t: min(max(t, axis.t_distal), axis.t_proximal)  # noqa: E731
+    return max(free, key=lambda ab: (clip(ab[1]) - clip(ab[0]), -ab[0]))
+
+
+#: A sleeve's distal cut is where the limb's section is at least this many strut spacings across its
+#: narrow side: a lattice wraps nothing thinner (a foot's toes) without its bars cutting through it.
+MIN_SECTION_SPACINGS = 2.0
+
+
+def thick_from(axis: LimbAxis, profile: Profile, params: DesignParams) -> float:
+    """The first t (mm) from the distal end where the section's narrow side (its width, mm) reaches
+    ``MIN_SECTION_SPACINGS`` x ``spacing_mm``; the distal end when none does."""
+    t = np.asarray(profile.t, float)
+    narrow = np.minimum(np.asarray(profile.width_mm, float), np.asarray(profile.depth_mm, float))
+    ok = np.flatnonzero(narrow >= MIN_SECTION_SPACINGS * params.spacing_mm)
+    return float(t[ok[0]]) if len(ok) else float(axis.t_distal)
 
 
 def default_cuts(axis: LimbAxis, profile: Profile, params: DesignParams,
@@ -375,7 +396,7 @@ def default_cuts(axis: LimbAxis, profile: Profile, params: DesignParams,
         t_distal = max(t_distal, hand_t + HAND_MARGIN_MM)
     low, high = rim_limits(rims, axis, params)
     if params.trim_distal_mm is None:
-        t_distal = max(t_distal, low)
+        t_distal = max(t_distal, low, thick_from(axis, profile, params))
     if params.trim_proximal_mm is None:
         t_proximal = min(t_proximal, high)
     if not t_distal < t_proximal:
