@@ -86,9 +86,6 @@ from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal
 from OCP.TopAbs import TopAbs_FORWARD, TopAbs_REVERSED
 from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS_Edge, TopoDS_Face, TopoDS_Vertex, TopoDS_Wire
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 TOLERANCE_MM = 1e-6
 """Tolerance given to the hub's vertices and edges (the pcurves are good to FIT_ERROR_MM)."""
@@ -141,6 +138,16 @@ def envelope_value(u: np.ndarray, h: float, c: np.ndarray, uj: np.ndarray) -> np
     return np.hstack([np.full((len(u), 1), h), bumps])
 
 
+def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(m, 1)``, kept per m (it costs more than the rest of :func:`_pieces`)."""
+    if m not in _PAIRS:
+        _PAIRS[m] = np.triu_indices(m, 1)
+    return _PAIRS[m]
+
+
+_PAIRS: dict = {}
+
+
 def _pieces(h: float, c: np.ndarray, uj: np.ndarray, extra: np.ndarray) -> list[tuple[float, float, int]]:
     """Envelope of one bar as pieces (u0, u1, which) covering [0, 2 pi]; which is _H or the other bar.
 
@@ -153,7 +160,7 @@ def _pieces(h: float, c: np.ndarray, uj: np.ndarray, extra: np.ndarray) -> list[
     if up.any():
         half = np.arccos(h / c[up])
         cand += [uj[up] - half, uj[up] + half]
-    j, l = np.triu_indices(m, 1)
+    j, l = _pairs(m)
     keep = up[j] | up[l]
     j, l = j[keep], l[keep]
     aa = c[j] * np.cos(uj[j]) - c[l] * np.cos(uj[l])
@@ -420,25 +427,54 @@ def _fit_occt(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
 
 def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_Surface],
              u_lo: np.ndarray | None) -> list:
-    """:func:`_fit` of many curves, their first Bezier span tried in one numpy pass (per curve this
-    took about 100 us of small-array overhead); the misses go through :func:`_fit`. ``u_lo`` None:
-    each curve's u is taken where its middle lies in [0, 2 pi) (a sphere arc that does not cross
-    the seam). Returns (pcurve, samples) per curve."""
+    """:func:`_fit` of many curves (circles and ellipses), every level of span halving in one numpy
+    pass over all the spans still missing (per span that took about 100 us of small-array overhead);
+    a curve with a span that misses after ``MAX_SPAN_SPLITS`` halvings goes to :func:`_fit_occt`.
+    ``u_lo`` None: each curve's u is taken where its middle lies in [0, 2 pi) (a sphere arc that
+    does not cross the seam). Returns (pcurve, samples) per curve."""
     if not curves:
         return []
-    t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0.0, 1.0, 33)
-    t[:, -1] = t1
+    m = len(curves)
     centre, p, q = (np.stack([getattr(c, a) for c in curves]) for a in ("centre", "p", "q"))
-    pts = centre[:, None] + np.cos(t)[..., None] * p[:, None] + np.sin(t)[..., None] * q[:, None]
     x, y, z, origin = (np.stack([getattr(f, a) for f in surfs]) for a in ("x", "y", "z", "centre"))
     radius = np.array([f.radius for f in surfs])
     sphere = np.array([f.sphere for f in surfs])
-    uv_all = _surface_uv(pts - origin[:, None], x, y, z, radius, sphere, u_lo)
-    poles, err_uv = _bezier_poles(uv_all)
     scale = np.stack([radius, np.where(sphere, radius, 1.0)], axis=1)  # mm per unit of u, v (at most)
-    err = (err_uv * scale[:, None]).max(axis=(1, 2))
-    return [(_spline([(poles[i], t0[i], t1[i])]), uv_all[i, ::2]) if err[i] <= FIT_ERROR_MM
-            else _fit(curves[i], t0[i], t1[i], surfs[i], uv_all[i, 0, 0] - 1e-9) for i in range(len(curves))]
+    own, a, b, lo = np.arange(m), np.asarray(t0, float), np.asarray(t1, float), u_lo
+    done: list[list] = [[] for _ in range(m)]
+    failed, first_lo = np.zeros(m, bool), None
+    for level in range(MAX_SPAN_SPLITS + 1):
+        t = a[:, None] + (b - a)[:, None] * _SPAN_STEPS
+        t[:, -1] = b
+        pts = centre[own, None] + np.cos(t)[..., None] * p[own, None] + np.sin(t)[..., None] * q[own, None]
+        uv_all = _surface_uv(pts - origin[own, None], x[own], y[own], z[own], radius[own], sphere[own], lo)
+        if first_lo is None:
+            first_lo = uv_all[:, 0, 0] - 1e-9
+        poles, err_uv = _bezier_poles(uv_all)
+        ok = (err_uv * scale[own, None]).max(axis=(1, 2)) <= FIT_ERROR_MM
+        for i in np.nonzero(ok)[0].tolist():
+            done[own[i]].append((a[i], b[i], poles[i], uv_all[i]))
+        miss = ~ok & ~failed[own]
+        if level == MAX_SPAN_SPLITS:
+            failed[own[miss]] = True
+        if not miss.any() or level == MAX_SPAN_SPLITS:
+            break
+        # Each half starts on a sample of its span: that sample's u fixes the half's.
+        mid = 0.5 * (a + b)
+        lo = np.concatenate([uv_all[miss, 0, 0], uv_all[miss, 16, 0]]) - np.pi
+        own, a, b = np.tile(own[miss], 2), np.concatenate([a[miss], mid[miss]]), np.concatenate([mid[miss], b[miss]])
+    out = []
+    for i in range(m):
+        if failed[i]:
+            out.append(_fit_occt(curves[i], t0[i], t1[i], surfs[i], first_lo[i]))
+            continue
+        spans = sorted(done[i], key=lambda s: s[0])
+        samples = np.vstack([spans[0][3][::2]] + [s[3][2::2] for s in spans[1:]])
+        out.append((_spline([(s[2], s[0], s[1]) for s in spans]), samples))
+    return out
+
+
+_SPAN_STEPS = np.linspace(0.0, 1.0, 33)
 
 
 class _Sampled:
@@ -496,7 +532,7 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float | np.ndarray) -> tuple[tuple[n
     first, and for the rest only if none of those has its seam inside: the
     choice is the same as sampling all of them at once.
     """
-    i, j = np.triu_indices(len(a), 1)
+    i, j = _pairs(len(a))
     poles = np.vstack([a, a[i] + a[j], a.sum(axis=0)[None, :]])
     norm = np.linalg.norm(poles, axis=1)
     poles = poles[norm > 1e-6] / norm[norm > 1e-6, None]
@@ -517,11 +553,14 @@ def _sphere_frame(a: np.ndarray, cos_alpha: float | np.ndarray) -> tuple[tuple[n
     return (poles[0], first), False
 
 
+_SEAM_THETA = np.linspace(0.0, np.pi, 37)
+_SEAM_PHI = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
+
+
 def _seams(poles: np.ndarray, a: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each pole: its 36 seam directions (p, 36, 3), the one whose half-circle lies deepest in
     the caps, and whether that one is inside them by ``POLE_MARGIN``."""
-    theta = np.linspace(0.0, np.pi, 37)
-    phi = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
+    theta, phi = _SEAM_THETA, _SEAM_PHI
     ref = np.where(np.abs(poles[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     e1 = np.cross(poles, ref)
     e1 /= np.linalg.norm(e1, axis=1)[:, None]
@@ -576,18 +615,20 @@ def _seam_edges(hb: _HubBuilder, sph: _Surface, crossings: list[int], south_in_f
 
 
 def _chain(uses: list) -> list:
-    """Loops (edge uses, (u, v) polygon) from edge uses joined end to start in the (u, v) plane."""
+    """Loops (edge uses, (u, v) polygon, indices of the uses) from edge uses joined end to start in the
+    (u, v) plane."""
     starts = np.array([uv[0] for _, _, uv in uses])
     used = np.zeros(len(uses), bool)
     loops = []
     for i0 in range(len(uses)):
         if used[i0]:
             continue
-        loop, poly, i = [], [], i0
+        loop, poly, idx, i = [], [], [], i0
         while not used[i]:
             used[i] = True
             e, forward, uv = uses[i]
             loop.append((e, forward))
+            idx.append(i)
             poly.append(uv)
             gap = np.abs(starts - uv[-1]).max(axis=1)
             gap[used & (np.arange(len(uses)) != i0)] = np.inf
@@ -596,7 +637,7 @@ def _chain(uses: list) -> list:
                 raise NotDirect("a sphere loop does not close")
         if i != i0:
             raise NotDirect("sphere loops do not close")
-        loops.append((loop, np.vstack(poly)))
+        loops.append((loop, np.vstack(poly), idx))
     return loops
 
 
@@ -615,7 +656,7 @@ def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
 def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.ndarray, seam: np.ndarray,
               sign: np.ndarray, v_cut: np.ndarray,
               origin: np.ndarray | None = None,
-              tilt: np.ndarray | None = None) -> tuple[list[TopoDS_Face], list[TopoDS_Edge]]:
+              tilt: np.ndarray | None = None, volumes: bool = False):
     """The faces of one node hub, built directly; raises :class:`NotDirect` where that is not possible.
 
     Args:
@@ -636,7 +677,10 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
             (u the angle from the seam), an ellipse; default zero, a circle.
 
     Returns the faces (m cylinder faces and the sphere's faces, with shared
-    edges) and the m cut edges, which are the hub's only free edges.
+    edges) and the m cut edges, which are the hub's only free edges; with
+    ``volumes`` also what each face adds to the volume of a solid it bounds
+    (mm^3, as BRepGProp integrates a face about the origin, in closed form:
+    :meth:`_Hub.bar_volumes`, :meth:`_Hub._use_fluxes`).
     """
     centre = np.asarray(centre, float)
     origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
@@ -644,7 +688,42 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     hub = _Hub(centre, float(node_radius), bar_radius, d, seam, sign, v_cut, origin, tilt)
     bottoms, arcs = hub.envelope_edges()
     faces, cuts = hub.bar_faces(bottoms)
+    if volumes:
+        return faces + hub.sphere_faces(arcs), cuts, np.concatenate([hub.bar_volumes(), hub.sphere_volumes])
     return faces + hub.sphere_faces(arcs), cuts
+
+
+_GAUSS = np.polynomial.legendre.leggauss(16)
+"""Gauss-Legendre nodes and weights on [-1, 1] for :func:`_integrate`."""
+
+
+def _integrate(f, a: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
+    """(p, k) int_a^b f(u, i) du over each of the p intervals (a, b), f vectorised ((n,) or (n, k)
+    values at angles u of intervals i), by Gauss-Legendre, an interval halved where its two halves
+    differ from the whole by more than ``tol`` (a piece of a thinner bar's bump on a thicker bar
+    can end near the square-root corner of its patch, a sphere arc near a pole turns fast)."""
+    x, w = _GAUSS
+    n, s = len(x), 0.5 * (x + 1.0)
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ids, out = np.arange(len(a)), None
+    for _ in range(30):
+        mid = 0.5 * (a + b)
+        u = np.concatenate([a[:, None] + (b - a)[:, None] * s, a[:, None] + (mid - a)[:, None] * s,
+                            mid[:, None] + (b - mid)[:, None] * s], axis=1)  # (p, 3n)
+        v = f(u.ravel(), np.repeat(ids, 3 * n)).reshape(u.shape + (-1,))  # (p, 3n, k)
+        whole = 0.5 * (b - a)[:, None] * np.einsum("pnk,n->pk", v[:, :n], w)
+        halves = 0.25 * (b - a)[:, None] * (np.einsum("pnk,n->pk", v[:, n:2 * n], w)
+                                            + np.einsum("pnk,n->pk", v[:, 2 * n:], w))
+        if out is None:
+            out = np.zeros((len(a), v.shape[2]))
+        bad = np.abs(halves - whole).max(axis=1) > tol
+        np.add.at(out, ids[~bad], halves[~bad])
+        if not bad.any():
+            return out
+        a, b, ids = np.concatenate([a[bad], mid[bad]]), np.concatenate([mid[bad], b[bad]]), np.tile(ids[bad], 2)
+        tol *= 0.5
+    np.add.at(out, ids, halves[bad])  # as close as 30 halvings get
+    return out
 
 
 class _Hub:
@@ -829,10 +908,16 @@ class _Hub:
         starts = [(k, p[0]) for k in range(self.m) for p in self.pieces[k]]
         u_of = [np.array([p[0] for p in pieces]) for pieces in self.pieces]
         xyz = np.vstack([self.point(k, u, self.envelope(k, u)) for k, u in enumerate(u_of)])  # in starts' order
-        pairs = cKDTree(xyz).query_pairs(1e-6 * max(1.0, float(self.r.max())), output_type="ndarray")
-        n = len(xyz)
-        lab = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
-                                   directed=False)[1] if len(pairs) else np.arange(n)
+        tol = 1e-6 * max(1.0, float(self.r.max()))
+        close = ((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2) <= tol * tol  # a few dozen points
+        lab = np.full(len(xyz), -1)
+        for i in range(len(xyz)):  # groups of close points, numbered by their first point
+            if lab[i] >= 0:
+                continue
+            group = close[i]
+            while not np.array_equal(grown := close[group].any(axis=0), group):
+                group = grown
+            lab[group] = lab.max() + 1
         vid = [self.hb.vertex(xyz[np.nonzero(lab == g)[0][0]]) for g in range(lab.max() + 1)]
         self._at = {s: vid[lab[i]] for i, s in enumerate(starts)}
 
@@ -994,6 +1079,26 @@ class _Hub:
             cuts.append(cut)
         return faces, cuts
 
+    def bar_volumes(self) -> np.ndarray:
+        """(m,) what each bar's face adds to the volume of a solid it bounds, (1/3) of the flux of x
+        through it (x from the origin, mm^3), as BRepGProp integrates a face, in closed form.
+
+        A point of bar k's cylinder is x = c + w a_k + r_k e(u), its outward normal
+        e(u) and dA = r_k du dw, so the face between the envelope E(u) and the cut
+        W(u) adds (r_k / 3) int (c . e(u) + r_k) (W(u) - E(u)) du: Gauss-Legendre
+        on every envelope piece, where E is smooth (:func:`_integrate`, to 1e-9 mm^3).
+        """
+        out = np.zeros(self.m)
+        for k in range(self.m):
+            cs, cy, r = float(self.c @ self.seam[k]), float(self.c @ self.y[k]), self.r[k]
+
+            def f(u, _, k=k, cs=cs, cy=cy, r=r):
+                return (np.cos(u) * cs + np.sin(u) * cy + r) * (self.sign[k] * self.cut_at(k, u) - self.envelope(k, u))
+
+            ends = np.array([p[:2] for p in self.pieces[k]])
+            out[k] = r / 3.0 * _integrate(f, ends[:, 0], ends[:, 1], 1e-9 / len(ends)).sum()
+        return out
+
     def sphere_faces(self, arcs) -> list[TopoDS_Face]:
         """The sphere's faces: the circle arcs, plus (when the seam crosses a face) the seam's stretches
         in the face and the south pole's degenerate edge, chained in the (u, v) plane, face on the left."""
@@ -1013,10 +1118,51 @@ class _Hub:
         outer = [lp for lp in loops if _polygon_area(lp[1]) > 0]
         holes = [lp for lp in loops if _polygon_area(lp[1]) <= 0]
         wires: list[list] = [[lp[0]] for lp in outer]
+        members: list[list] = [list(lp[2]) for lp in outer]
         areas = [_polygon_area(lp[1]) for lp in outer]
-        for loop, uv in holes:
+        for loop, uv, idx in holes:
             around = [i for i, lp in enumerate(outer) if _inside(uv[0], lp[1])]
             if not around:
                 raise NotDirect("a sphere hole lies in no face")
             wires[min(around, key=lambda i: areas[i])].append(loop)
+            members[min(around, key=lambda i: areas[i])] += idx
+        flux = self._use_fluxes(arcs, uses)
+        big_r, frame = self.big_r, np.stack([sph.x, sph.y, sph.z])
+        # (1/3) int (x . n) dA with x = c + R n: (1/3) (c . int n dA + R area).
+        self.sphere_volumes = np.array([(big_r ** 2 * self.c @ (flux[m, 1:].sum(axis=0) @ frame)
+                                         + big_r ** 3 * flux[m, 0].sum()) / 3.0 for m in members])
         return [self.hb.face(sph, w) for w in wires]
+
+    def _use_fluxes(self, arcs, uses) -> np.ndarray:
+        """(len(uses), 4) each sphere edge use's share of its face's area and vector area, by Green's
+        theorem in the sphere's (u, v) plane (the face on the left): the line integrals of
+        -sin v du (area / R^2) and of cos^2 v sin u dv, -cos^2 v cos u dv, -sin^2 v du / 2 (the
+        vector area / R^2 in the sphere's frame). On a circle arc they are integrated in its own
+        parameter; on the seam u is 0 or 2 pi and on the pole's degenerate edge v = -pi/2."""
+        sph, out = self.sph, np.zeros((len(uses), 4))
+        frame = np.stack([sph.x, sph.y, sph.z])
+        big_r = self.big_r
+        if arcs:  # all arcs at once, in the sphere's frame
+            offset = np.stack([a[1].centre - sph.centre for a in arcs]) @ frame.T
+            p, q = (np.stack([getattr(a[1], name) for a in arcs]) @ frame.T for name in ("p", "q"))
+
+            def f(t, i):
+                cos, sin = np.cos(t)[:, None], np.sin(t)[:, None]
+                x = offset[i] + cos * p[i] + sin * q[i]  # (a, b, z)
+                dx = -sin * p[i] + cos * q[i]
+                a, b, z = x.T
+                du = (a * dx[:, 1] - b * dx[:, 0]) / (a * a + b * b)
+                dz = dx[:, 2]
+                return np.stack([-z / big_r * du, b * dz / big_r ** 2, -a * dz / big_r ** 2,
+                                 -0.5 * (z / big_r) ** 2 * du], axis=1)
+
+            sign = np.array([1.0 if a[4] else -1.0 for a in arcs])
+            out[:len(arcs)] = sign[:, None] * _integrate(f, np.array([a[2] for a in arcs]),
+                                                         np.array([a[3] for a in arcs]), 1e-12)
+        for n in range(len(arcs), len(uses)):
+            (ua, va), (ub, vb) = uses[n][2][0], uses[n][2][-1]
+            if va == vb:  # the degenerate edge at the south pole, u from ua to ub
+                out[n] = [-np.sin(va) * (ub - ua), 0.0, 0.0, -0.5 * np.sin(va) ** 2 * (ub - ua)]
+            else:  # a seam stretch: only -cos^2 v cos u dv
+                out[n, 2] = -np.cos(ua) * ((vb - va) / 2 + (np.sin(2 * vb) - np.sin(2 * va)) / 4)
+        return out
