@@ -183,10 +183,11 @@ def test_dev_scan_builds_a_splint(cached_build, name):
 
     result = _built(cached_build, _need(SCANS / name))
     parts = result.splint.parts
-    assert sorted(p.label for p in parts) == ["bottom", "top"]
-    for part in parts:
-        assert len(part.solids()) == 1 and part.is_valid, part.label
     stages = result.report["stages"]
+    assert sorted(p.label for p in parts) == ["bottom", "top"]
+    for part in parts:  # validity as the splint stage's BRepCheck found it (seconds a part to redo)
+        facts = stages["splint"]["parts"][part.label]
+        assert len(part.solids()) == 1 and facts["solids"] == 1 and facts["valid"], part.label
     assert stages["clearance"]["closed_holes_after"] == 0
     assert measure(result.lattice).closed_holes == 0
     skin = stages["splint"]["skin_clearance"]

@@ -250,7 +250,8 @@ def check_pickle(s: Splint) -> None:
     back = pickle.loads(pickle.dumps(s))
     assert [p.label for p in back.parts] == ["top", "bottom"] and back.report == s.report
     for a, b in zip(back.parts, s.parts):
-        assert a.volume == pytest.approx(b.volume, rel=1e-9)
+        # OCCT integrates the read-back faces again: 1.3e-9 apart on kiri_1's foot sleeve.
+        assert a.volume == pytest.approx(b.volume, rel=1e-8)
     for a, b in zip(back.holders, s.holders):
         assert a.part.volume == pytest.approx(b.part.volume, rel=1e-9) and a.hole_axes == b.hole_axes
         assert tuple(a.location.position) == pytest.approx(tuple(b.location.position))
