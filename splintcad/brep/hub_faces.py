@@ -58,6 +58,13 @@ build (a pcurve that will not fit, an arc shared inconsistently, a thin bar's
 patch leaving the sphere) raises :class:`NotDirect`; the caller fuses those
 hubs with a boolean instead.
 
+What each face adds to the volume of a solid it bounds ((1/3) of the flux of
+x through it, as BRepGProp integrates a face) is known in closed form too: a
+bar's face is a 1D integral over u between its envelope and its cut
+(:meth:`_Hub.bar_volumes`), a sphere face's area and vector area line integrals
+over its boundary in the sphere's (u, v) plane (Green's theorem,
+:meth:`_Hub._use_fluxes`); ``hubs.run_direct`` reports them for the split.
+
 The caller (``hubs.fuse_hubs``) checks the whole solid (BRepCheck, solid count,
 volume against the mesh union), so a mistake here cannot pass silently.
 """
@@ -452,6 +459,8 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
             first_lo = uv_all[:, 0, 0] - 1e-9
         poles, err_uv = _bezier_poles(uv_all)
         ok = (err_uv * scale[own, None]).max(axis=(1, 2)) <= FIT_ERROR_MM
+        if level == 0:  # most curves: one span
+            single = ok
         for i in np.nonzero(ok)[0].tolist():
             done[own[i]].append((a[i], b[i], poles[i], uv_all[i]))
         miss = ~ok & ~failed[own]
@@ -465,6 +474,10 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
         own, a, b = np.tile(own[miss], 2), np.concatenate([a[miss], mid[miss]]), np.concatenate([mid[miss], b[miss]])
     out = []
     for i in range(m):
+        if single[i]:
+            _, _, poles_i, uv_i = done[i][0]
+            out.append((_spline([(poles_i, t0[i], t1[i])]), uv_i[::2]))
+            continue
         if failed[i]:
             out.append(_fit_occt(curves[i], t0[i], t1[i], surfs[i], first_lo[i]))
             continue
