@@ -209,9 +209,7 @@ def test_face_separation_in_closed_form_is_brepextremas():
 # The foot-and-ankle scan gets a sleeve on the foot (too little leg above the malleoli); its bars come
 # up to 4.1 mm into the skin where that sleeve crosses the instep (issue 16, open): strict, so the
 # test says when it is fixed.
-REAL_SCANS = ["lowerleg_foot_kiri_2.stl",
-              pytest.param("foot_ankle_kiri_1.stl", marks=pytest.mark.xfail(
-                  strict=True, reason="a sleeve on the foot comes up to 4.1 mm into the skin (issue 16)"))]
+REAL_SCANS = ["lowerleg_foot_kiri_2.stl", "foot_ankle_kiri_1.stl"]
 
 
 def built(cached_build, source):
@@ -278,8 +276,8 @@ def check_pickle(s: Splint) -> None:
     back = pickle.loads(pickle.dumps(s))
     assert [p.label for p in back.parts] == ["top", "bottom"] and back.report == s.report
     for a, b in zip(back.parts, s.parts):
-        # Through BRep text the lattice's B-spline hub faces (direct hubs of bars of different radii)
-        # move the volume a little: the example's lattice solid alone comes back 9e-10 (relative) lighter.
+        # OCCT integrates the read-back faces again: 1.3e-9 apart on kiri_1's foot sleeve; the example's
+        # lattice solid alone (its B-spline hub faces) comes back from BRep text 9e-10 (relative) lighter.
         assert a.volume == pytest.approx(b.volume, rel=1e-8)
     for a, b in zip(back.holders, s.holders):
         assert a.part.volume == pytest.approx(b.part.volume, rel=1e-9) and a.hole_axes == b.hole_axes
