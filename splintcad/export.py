@@ -740,7 +740,7 @@ class PartMesh:
                 "refinements": self.refinements, "faces_filled": self.faces_filled}
 
 
-#: How often :func:`part_mesh` halves the deflection to get rid of pinched edges.
+#: How often :func:`part_mesh` halves the deflection to get rid of open cracks and pinched edges.
 MAX_REFINEMENTS = 2
 
 
@@ -753,9 +753,9 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
     (:func:`brep_mesh`), not by merging vertices by position, so the check
     sees the shell OCCT built; cracks narrower than the deflection at boolean
     T-junctions are fanned shut (:func:`close_cracks`), edges two sheets share
-    are flipped away (:func:`unpinch`), and where that is not enough the
-    shape is meshed again at half the deflection (up to
-    :data:`MAX_REFINEMENTS` times).
+    are flipped away (:func:`unpinch`), and where that is not enough (a crack
+    left open or an edge still pinched) the shape is meshed again at half the
+    deflection (up to :data:`MAX_REFINEMENTS` times).
 
     Args:
         shape: build123d Shape (a Part from :func:`splintcad.brep.solid.build_solid`).
@@ -790,8 +790,10 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
             faces, cracks = close_cracks(vertices, faces, deflection)
             face_ids = np.concatenate([face_ids, np.full(len(faces) - n_before, -1)])
             closed, _pinched = closed_surface(faces)
+        if not closed and refinement < MAX_REFINEMENTS:
+            continue  # a crack at a sliver face of the split: a finer mesh gives its edges shared nodes
         if not closed:
-            raise StageError(f"{name}: tessellation is not watertight")
+            raise StageError(f"{name}: tessellation is not watertight even at {deflection:g} mm deflection")
         vertices, faces, flips, splits = unpinch(vertices, faces, face_ids)
         # As an STL reader sees it: vertices at the same (float32) position are one. Two sheets of the
         # B-rep that meet at distinct vertices of the same place share an edge then: split it too.

@@ -935,7 +935,17 @@ class _Hub:
         self._at = {s: vid[lab[i]] for i, s in enumerate(starts)}
 
     def vertex_at(self, k: int, u: float) -> int:
-        return self._at[(k, 0.0 if u >= _TWO_PI else u)]
+        """The vertex of bar ``k``'s piece starting at angle ``u``: found within 1e-9 rad, since a seam
+        break computed apart from the pieces may land on 2e-16 for a start at 0 (or 2 pi for 0)."""
+        u = 0.0 if u >= _TWO_PI else u
+        found = self._at.get((k, u))
+        if found is not None:
+            return found
+        starts = [(abs((s - u + np.pi) % _TWO_PI - np.pi), s) for kk, s in self._at if kk == k]
+        gap, start = min(starts)
+        if gap > 1e-9:
+            raise KeyError((k, u))
+        return self._at[(k, start)]
 
     def envelope_edges(self) -> tuple[list[list[tuple[TopoDS_Edge, bool]]], list[tuple]]:
         """Per bar, its envelope's edges in increasing u (edge, forward); and the sphere's circle arcs
