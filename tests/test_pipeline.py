@@ -79,10 +79,10 @@ def test_bad_scan_gives_error_and_no_output(tmp_path, capsys):
 def test_example_command_writes_a_scan(tmp_path, capsys):
     from splintcad.mesh.scan import load_scan
 
-    path = tmp_path / "forearm.stl"
+    path = tmp_path / "hand.stl"
     assert main(["example", "-o", str(path)]) == 0
     mesh, rep = load_scan(path)
-    assert rep.watertight and 180 < max(mesh.extents) < 240
+    assert rep.watertight and 300 < max(mesh.extents) < 360  # forearm 200 mm, hand and fingers
 
 
 def test_lattice_is_deterministic(example_build, tmp_path):

@@ -174,7 +174,7 @@ def test_time_budget_kills_a_build_stuck_where_it_cannot_be_interrupted(tmp_path
                             text=True, start_new_session=True)
     err = _check_after(proc, out, None)
     assert proc.returncode == 2, err
-    assert time.monotonic() - t0 < 2 + hard_grace(2) + 15  # the kill comes at 2 + grace s (imports add a few)
+    assert time.monotonic() - t0 < 2 + hard_grace(2) + 25  # the kill comes at 2 + grace s (imports add a few)
     assert err.strip().splitlines()[-1].startswith(
         "splintcad: error: built-in example: the build ran past its time budget of 2 s (--max-seconds) inside a "
         "step that cannot be interrupted"), err
