@@ -740,8 +740,11 @@ class PartMesh:
                 "refinements": self.refinements, "faces_filled": self.faces_filled}
 
 
-#: How often :func:`part_mesh` halves the deflection to get rid of open cracks and pinched edges.
+#: How often :func:`part_mesh` halves the deflection to get rid of open cracks, pinched edges or
+#: faces meshed coarser than asked.
 MAX_REFINEMENTS = 2
+#: A measured chordal deviation above this x the asked deflection is meshed again finer.
+DEVIATION_SLACK = 1.5
 
 
 def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflection_deg: float = 30.0,
@@ -754,8 +757,9 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
     sees the shell OCCT built; cracks narrower than the deflection at boolean
     T-junctions are fanned shut (:func:`close_cracks`), edges two sheets share
     are flipped away (:func:`unpinch`), and where that is not enough (a crack
-    left open or an edge still pinched) the shape is meshed again at half the
-    deflection (up to :data:`MAX_REFINEMENTS` times).
+    left open, an edge still pinched, or a face whose measured deviation
+    exceeds ``DEVIATION_SLACK`` x the deflection) the shape is meshed again at
+    half the deflection (up to :data:`MAX_REFINEMENTS` times).
 
     Args:
         shape: build123d Shape (a Part from :func:`splintcad.brep.solid.build_solid`).
@@ -783,6 +787,8 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
         filled = _mesh_absolute(shape, deflection, angular_deflection_deg)
         vertices, faces, face_ids = brep_mesh(shape.wrapped, return_face_ids=True, fill_tolerance_mm=deflection)
         deviation = chordal_deviation(shape.wrapped, vertices, faces, face_ids)
+        if deviation > DEVIATION_SLACK * float(deflection_mm) and refinement < MAX_REFINEMENTS:
+            continue  # BRepMesh left a face coarser than asked (seen on a small trimmed sphere): finer
         closed, _pinched = closed_surface(faces)
         cracks = 0
         if not closed:
