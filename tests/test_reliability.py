@@ -157,7 +157,7 @@ def stuck(state):  # a long C++ call: signals wait until it returns, so no handl
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM, signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
     time.sleep(120)
 
-pipeline.STAGES = [pipeline.STAGES[0], ("stuck", stuck), *pipeline.STAGES[1:]]
+pipeline.STAGES = [("stuck", stuck), *pipeline.STAGES]  # first: the example's load alone may take 2 s
 sys.exit(main(sys.argv[1:]))
 """
 

@@ -39,7 +39,12 @@ def _sample(points: np.ndarray, n: int = 4000) -> np.ndarray:
 def test_offset_is_at_bar_radius_within_tolerance(draft_state):
     state, report = draft_state
     off = state.offset
-    assert off.is_watertight and off.volume > state.scan.volume
+    assert off.is_watertight and off.volume > 0
+    # It wraps the skin between the region's planes (cropped a margin beyond them, so not all of it).
+    skin = np.asarray(state.scan.vertices)
+    for plane in region_planes(state.region, state.axis):
+        skin = skin[(skin - plane.point) @ plane.normal >= 0]
+    assert off.contains(_sample(skin, 500)).all()
     # Independent check on random surface points, not just the mesh vertices, in the region's
     # planes (the skin is cropped a margin beyond them, so the offset is exact there).
     points, _ = trimesh.sample.sample_surface(off, 8000, seed=2)
