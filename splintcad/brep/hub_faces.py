@@ -267,16 +267,22 @@ def _bezier_poles(uv_all: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _spline(spans: list[tuple[np.ndarray, float, float]]):
     """A 2D B-spline of degree 8 made of Bezier spans (poles, t0, t1) that follow one another, each
     ending on the next one's first pole: knots of multiplicity 8 between them (C0 there)."""
-    poles = np.vstack([spans[0][0]] + [p[1:] for p, _, _ in spans[1:]])
+    poles, knots, mults = _joined_spans(spans)
     arr = TColgp_Array1OfPnt2d(1, len(poles))
     for i, (u, v) in enumerate(poles.tolist(), start=1):
         arr.SetValue(i, gp_Pnt2d(u, v))
+    return Geom2d_BSplineCurve(arr, knots, mults, BEZIER_DEGREE)
+
+
+def _joined_spans(spans: list[tuple[np.ndarray, float, float]]):
+    """The poles (shared end poles once), knots and multiplicities of Bezier spans joined C0."""
+    poles = np.vstack([spans[0][0]] + [p[1:] for p, _, _ in spans[1:]])
     n = len(spans) + 1
     knots, mults = TColStd_Array1OfReal(1, n), TColStd_Array1OfInteger(1, n)
     for i, t in enumerate([spans[0][1]] + [t1 for _, _, t1 in spans], start=1):
         knots.SetValue(i, t)
         mults.SetValue(i, BEZIER_DEGREE + 1 if i in (1, n) else BEZIER_DEGREE)
-    return Geom2d_BSplineCurve(arr, knots, mults, BEZIER_DEGREE)
+    return poles, knots, mults
 
 
 MAX_SPAN_SPLITS = 8
@@ -518,15 +524,10 @@ def _fit_3d(points, t0: float, t1: float) -> Geom_BSplineCurve:
 
     if not span(t0, t1, 0):
         raise NotDirect("a bar-bar curve does not fit")
-    poles = np.vstack([spans[0][0]] + [p[1:] for p, _, _ in spans[1:]])
+    poles, knots, mults = _joined_spans(spans)
     arr = TColgp_Array1OfPnt(1, len(poles))
     for i, (x, y, z) in enumerate(poles.tolist(), start=1):
         arr.SetValue(i, gp_Pnt(x, y, z))
-    n = len(spans) + 1
-    knots, mults = TColStd_Array1OfReal(1, n), TColStd_Array1OfInteger(1, n)
-    for i, t in enumerate([spans[0][1]] + [b for _, _, b in spans], start=1):
-        knots.SetValue(i, t)
-        mults.SetValue(i, BEZIER_DEGREE + 1 if i in (1, n) else BEZIER_DEGREE)
     return Geom_BSplineCurve(arr, knots, mults, BEZIER_DEGREE)
 
 
