@@ -381,7 +381,7 @@ def underside_heights(placement: Placement, template: Any, skin: Any, clearance_
 
 
 def conform(placed: Any, placement: Placement, skin: Any, clearance_mm: float,
-            tolerance_mm: float = 0.1, max_widen: int = 4) -> tuple[Any, dict]:
+            tolerance_mm: float = 0.1, max_widen: int = 4, blocks: dict | None = None) -> tuple[Any, dict]:
     """The placed holder's part with its skin-facing side ``clearance_mm`` outside the skin.
 
     Under the template's footprint a block reaching down past the skin is
@@ -400,11 +400,12 @@ def conform(placed: Any, placement: Placement, skin: Any, clearance_mm: float,
     the part (build123d, one solid) and facts (mm): the underside's lowest and
     highest local z, the extra offset used, the largest gap left above the
     offset surface, the measured clearance, and ``"fit"`` (the
-    :func:`underside_mesh` fit, for :func:`embedding`).
+    :func:`underside_mesh` fit, for :func:`embedding`). ``blocks`` (optional, a dict kept by the
+    caller for one build) holds the templates fused with their blocks, made once for all holders.
     """
     for extra in WIDEN_MM[:max_widen + 1]:
         gx, gy, heights = underside_heights(placement, placed.template, skin, clearance_mm + extra)
-        part, fit = _cut_to(placed, placement, gx, gy, heights)
+        part, fit = _cut_to(placed, placement, gx, gy, heights, blocks=blocks)
         measured = fitted_clearance(placement, placed.template, fit, skin)
         if measured >= clearance_mm - tolerance_mm:
             break
@@ -547,20 +548,41 @@ def embedding(placement: Placement, template: Any, fit: dict, nodes: np.ndarray,
     return float(depth[inside].max())
 
 
+#: A holder's skin-side block reaches at least this far (mm) below the template's underside, so that
+#: one block (fused with the template once per build) serves every holder whose skin lies above it.
+BLOCK_DEPTH_MM = 15.0
+
+
 def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray,
-            mesh: bool = True) -> tuple[Any, dict]:
+            mesh: bool = True, blocks: dict | None = None) -> tuple[Any, dict]:
     """The placed holder fused with a block under its footprint and cut below the surface fitted to
     the local grid heights (gx, gy, gz): triangulated (:func:`underside_mesh`), or with ``mesh=False``
-    the analytic :func:`underside_cylinder`; (one build123d solid, fit)."""
+    the analytic :func:`underside_cylinder`; (one build123d solid, fit).
+
+    The block reaches from :data:`BLOCK_DEPTH_MM` below the template's underside (or 1 mm below the
+    lowest height, if lower) up to 0.5 mm above the highest height (at least 0.5 mm above the
+    template's underside, at most half its height); everything below the fitted surface is cut
+    away, so the depth does not change the result. The template fused with its block is kept in
+    ``blocks`` (keyed by the template and the block's extent), both in the template's frame."""
     import build123d as bd
     from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 
     template = placed.template
     fit = underside_mesh(gx, gy, gz) if mesh else underside_cylinder(gx, gy, gz)
     (x0, x1), (y0, y1), (z0, z1) = template.x_extent_mm, template.y_extent_mm, template.z_extent_mm
-    bottom = float(gz.min()) - 1.0
+    bottom = min(z0 - BLOCK_DEPTH_MM, float(gz.min()) - 1.0)
     top = min(z0 + 0.5 * (z1 - z0), max(z0 + 0.5, float(gz.max()) + 0.5))
-    block = bd.Pos(0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (bottom + top)) * bd.Box(x1 - x0, y1 - y0, top - bottom)
+    key = (id(template), bottom, top)
+    if blocks is not None and key in blocks:
+        with_block = blocks[key][1]
+    else:
+        block = bd.Pos(0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (bottom + top)) * bd.Box(x1 - x0, y1 - y0, top - bottom)
+        fused = _boolean(BRepAlgoAPI_Fuse(), template.part.wrapped, block.wrapped)
+        if not fused.IsDone():
+            raise StageError(f"{placement.name}: fusing its skin-side block failed")
+        with_block = fused.Shape()
+        if blocks is not None:
+            blocks[key] = (template, with_block)  # the template kept alive: its id stays its own
     span = 2.0 * (x1 - x0 + y1 - y0) + 40.0
     tilt = float(np.degrees(np.arctan(fit.get("slope", 0.0))))  # rotation about local -Y raising +x
     if fit["kind"] == "mesh":
@@ -573,18 +595,31 @@ def _cut_to(placed: Any, placement: Placement, gx: np.ndarray, gy: np.ndarray, g
         tilt_y = float(np.degrees(np.arctan(fit["slope_y"])))
         below = (bd.Pos(0, 0, fit["z0"]) * bd.Rot(tilt_y, -tilt, 0)
                  * bd.Pos(0, 0, -0.5 * span) * bd.Box(span, span, span))
-    fused = BRepAlgoAPI_Fuse(placed.part.wrapped, (placed.location * block).wrapped)
-    if not fused.IsDone():
-        raise StageError(f"{placement.name}: fusing its skin-side block failed")
-    cut = BRepAlgoAPI_Cut(fused.Shape(), (placed.location * below).wrapped)
+    cut = _boolean(BRepAlgoAPI_Cut(), with_block, below.wrapped)
     if not cut.IsDone():
         raise StageError(f"{placement.name}: cutting its underside to the skin failed")
     solids = solids_of(cut.Shape())
     if len(solids) != 1:
         raise StageError(f"{placement.name}: fitting its underside to the skin left {len(solids)} solids")
-    part = bd.Part(compound(solids))  # a bare solid in a build123d 0.10 Part reports volume 0
+    part = placed.location * bd.Part(compound(solids))  # a bare solid in a build123d 0.10 Part reports volume 0
     part.label = placed.part.label
     return part, fit
+
+
+def _boolean(op: Any, argument: Any, tool: Any) -> Any:
+    """``op`` (a BRepAlgoAPI boolean) of one argument and one tool, run non-destructively: it leaves
+    the tolerances of its inputs as they were, so a template's shape shared by all the holders (and
+    their worker processes) gives each the same result whatever was cut from it before."""
+    from OCP.TopTools import TopTools_ListOfShape
+
+    args, tools = TopTools_ListOfShape(), TopTools_ListOfShape()
+    args.Append(argument)
+    tools.Append(tool)
+    op.SetArguments(args)
+    op.SetTools(tools)
+    op.SetNonDestructive(True)
+    op.Build()
+    return op
 
 
 #: Spacing (mm) of the points on a fitted holder's underside and walls whose skin distance is measured.

@@ -27,8 +27,8 @@ a solid; per side the largest is the part and the others are crumbs.
 Checks (a failure raises :class:`LocalSplitError`, a ``StageError``, and the caller
 falls back to the whole-solid booleans of :mod:`splintcad.parts.split`): a
 classification point within ``CLASSIFY_TOLERANCE_MM`` of another solid's
-boundary; an edge of a side bounding other than two faces; a shell that does
-not bound a solid; a new face that ``BRepCheck`` finds invalid. The volumes come
+boundary; an edge of a side bounding other than two faces; a part whose faces
+bound no positive volume; a new face that ``BRepCheck`` finds invalid. The volumes come
 from the same faces: the unsplit volume (lattice, holders, re-cut holes, no gap)
 and the gap are sums over the split pieces, the parts' volumes over their
 faces (the far ones integrated to 1e-3 each, which puts a part's volume within
@@ -56,7 +56,6 @@ from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepClass3d import BRepClass3d_SolidClassifier
 from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
-from OCP.BRepLib import BRepLib
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt, gp_Pnt2d
 from OCP.IntTools import IntTools_Context
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_IN, TopAbs_ON, TopAbs_OUT
@@ -274,15 +273,15 @@ def _holders_at(holder_boxes: np.ndarray | None, points: np.ndarray) -> list[int
 
 
 def _solid(faces: list) -> TopoDS_Shape:
+    """The solid bounded by closed faces (every edge bounds two: :func:`_components`) oriented
+    outwards: the caller has checked that the volume they bound is positive. (``BRepLib.
+    OrientClosedSolid`` would classify a point against the whole part, a tenth of a second.)"""
     builder, shell = BRep_Builder(), TopoDS_Shell()
     builder.MakeShell(shell)
     for f in faces:
         builder.Add(shell, f)
     shell.Closed(True)
-    solid = BRepBuilderAPI_MakeSolid(shell).Solid()
-    if not BRepLib.OrientClosedSolid_s(solid):
-        raise LocalSplitError("local split: a shell of a part does not bound a solid")
-    return solid
+    return BRepBuilderAPI_MakeSolid(shell).Solid()
 
 
 def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Shape],

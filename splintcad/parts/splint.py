@@ -33,8 +33,9 @@ import trimesh
 
 from OCP.TopAbs import TopAbs_FACE
 
-from ..brep.occ import compound, from_brep, subshapes, to_brep
+from ..brep.occ import compound, from_binary, from_brep, subshapes, to_binary, to_brep
 from ..brep.solid import build_solid
+from ..brep.workers import default_workers, worker_pool
 from ..errors import StageError
 from ..export import export_step, part_mesh, weight_g, write_3mf, write_stl
 from ..lattice.lattice import Lattice
@@ -269,13 +270,14 @@ def make_splint(
     bars = solid.bars
     sd = SkinDistance.of(skin, bars.nodes) if skin is not None else None
     placements, placed, conform_facts = [], [], []
+    blocks: dict = {}  # each template fused with its skin-side block, once (see holders.conform)
 
     def fitted(p: Placement):
         """The holder placed at ``p`` and fitted to the skin, or None when no bar reaches into it."""
         h = place(template_for(p), p.origin, p.x_axis, p.z_axis)
         if sd is None:
             return h, {}
-        part, facts = conform(h, p, sd, params.holder_clearance_mm)
+        part, facts = conform(h, p, sd, params.holder_clearance_mm, blocks=blocks)
         fit = facts.pop("fit")
         depth = embedding(p, h.template, fit, bars.nodes, bars.edges, bars.bar_radius)
         if depth < MIN_EMBED_FRACTION * float(np.min(bars.bar_radius)):
@@ -295,8 +297,8 @@ def make_splint(
             q = replace(q, skin_clearance_mm=facts.pop("measured_skin_clearance_mm"))
         return q, h, facts
 
-    for p in track(raw, "holders"):
-        q, h, facts = place_one(p)
+    for q, h, facts in track(_place_all(place_one, raw, template_for, sd is not None and len(raw) > 1, bars),
+                             "holders", total=len(raw)):
         placements.append(q)
         placed.append(h)
         conform_facts.append(facts)
@@ -416,6 +418,55 @@ def make_splint(
         "seconds": {k: round(v, 2) for k, v in times.items()},
     }
     return Splint(tuple(parts), tuple(placed), tuple(placements), plane, report, params)  # type: ignore[arg-type]
+
+
+_PLACE_ONE: Any = None  # the holder placement of the build whose workers are running (inherited by fork)
+
+
+def _place_job(k: int) -> tuple:
+    """One holder placed and fitted in a worker process: (placement, its part as binary BRep, facts),
+    or ("error", message) for a :class:`StageError`."""
+    try:
+        return _placed_out(*_PLACE_ONE(k))
+    except StageError as exc:
+        return ("error", exc.problem)
+
+
+def _place_all(place_one, raw: list, template_for, parallel: bool, bars):
+    """``place_one(p)`` for each of ``raw``, in order: in the B-rep worker processes when ``parallel``
+    and there are several (each holder's fit to the skin is independent of the others').
+
+    Each part comes back through binary BRep (exact doubles), in this process too: then no two
+    holders share the template's sub-shapes, whose tolerances the split's fuse may raise, and the
+    parts are the same whether placed here or in workers."""
+    global _PLACE_ONE
+    workers = min(default_workers(), len(raw))
+    if not parallel or workers <= 1:
+        outs = (_placed_out(*place_one(p)) for p in raw)
+        yield from (_placed_in(out, template_for) for out in outs)
+        return
+    _PLACE_ONE = lambda k: place_one(raw[k])  # noqa: E731 (forked workers inherit it)
+    try:
+        with worker_pool(bars, workers) as pool:
+            for out in pool.map(_place_job, range(len(raw))):
+                yield _placed_in(out, template_for)
+    finally:
+        _PLACE_ONE = None
+
+
+def _placed_out(q: Placement, h, facts: dict) -> tuple:
+    return q, to_binary(h.part.wrapped), facts
+
+
+def _placed_in(out: tuple, template_for) -> tuple:
+    """(placement, placed holder, facts) from :func:`_placed_out`'s tuple (or raise its error)."""
+    if out[0] == "error":
+        raise StageError(out[1])
+    q, data, facts = out
+    h = place(template_for(q), q.origin, q.x_axis, q.z_axis)
+    part = type(h.part)(from_binary(data))  # a build123d Part, as conform() makes it
+    part.label = h.part.label
+    return q, replace(h, part=part), facts
 
 
 def _split_parts(solid: Any, placed: list, placements: list, recut: list, plane: SplitPlane,
