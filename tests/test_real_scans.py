@@ -114,9 +114,7 @@ def _check_front_end(state) -> None:
     from splintcad.lattice.measure import measure
 
     facts = state.facts
-    # A handful of faces may stay folded: on the kiri_1 foot 4 of 180 k do when the scan is built
-    # after another build in the same process (0 in a fresh one; the offset's fold smoothing depends
-    # on something a former build leaves, see issue 14's note).
+    # A handful of faces may stay folded (the offset's fold smoothing stops after 10 rounds).
     assert state.offset.is_watertight and facts["offset"]["self_intersecting_faces"] <= 1e-4 * len(state.offset.faces)
     assert facts["offset"]["face_deviation_max_mm"] < 0.5
     m = measure(state.lattice)

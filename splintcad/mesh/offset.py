@@ -343,25 +343,95 @@ def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: floa
                         self_intersecting_faces=self_intersecting)
 
 
+def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) bool: the faces that intersect another face of the same mesh (MeshLab's test).
+
+    MeshLab tests each candidate pair of faces in one order only, the later face
+    against the earlier, while a per-face flag bit is free in the process; some
+    of its filters (re-orient coherently, close holes, topological measures)
+    leave flag bits taken, and after a few calls every pair is tested in both
+    orders. The test is not symmetric for faces sharing a vertex, so the answer
+    depended on what the process had run before. Asked for the faces in both
+    orders and united, it is the both-ways answer whatever ran before.
+    """
+    vertices = np.asarray(vertices, float)
+    faces = np.asarray(faces, np.int32)
+    hit = np.zeros(len(faces), bool)
+    for order in (slice(None), slice(None, None, -1)):
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(vertices, np.ascontiguousarray(faces[order])))
+        ms.compute_selection_by_self_intersections_per_face()
+        hit[order] |= ms.current_mesh().face_selection_array()
+    return hit
+
+
 def _unfold(ms: pymeshlab.MeshSet, rounds: int = 10) -> int:
     """Smooth away marching-cubes folds: a few pairs of cell-sized triangles
     folded onto each other where the iso-surface grazes a voxel. Two Laplacian
     steps on the folded faces and their neighbours untangle them and move
-    nothing else. Returns the number of self-intersecting faces left."""
-    for k in range(rounds + 1):
-        ms.compute_selection_by_self_intersections_per_face()
-        crossing = int(ms.current_mesh().selected_face_number())
-        if crossing == 0 or k == rounds:
+    nothing else. Returns the number of self-intersecting faces left.
+
+    After a round only the faces near a moved vertex are tested again
+    (:func:`_retest`): the same answer as testing the whole mesh."""
+    mesh = ms.current_mesh()
+    v, f = mesh.vertex_matrix(), mesh.face_matrix()
+    hit = self_intersecting_faces(v, f)
+    radius = _face_radius(v[f]).max(initial=0.0)
+    for _ in range(rounds):
+        if not hit.any():
             break
+        ms.clear()
+        ms.add_mesh(pymeshlab.Mesh(v, f, f_scalar_array=hit.astype(float)))
+        ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
         ms.apply_selection_dilatation()
         ms.apply_coord_laplacian_smoothing(stepsmoothnum=2, selected=True)
+        moved_v = ms.current_mesh().vertex_matrix()
+        hit, radius = _retest(v, moved_v, f, hit, radius)
+        v = moved_v
     ms.set_selection_none()
-    return crossing
+    return int(np.count_nonzero(hit))
+
+
+def _face_radius(tri: np.ndarray) -> np.ndarray:
+    """(m,) distance of each triangle's farthest corner from its centroid: the triangle lies in that ball."""
+    return np.linalg.norm(tri - tri.mean(axis=1)[:, None], axis=2).max(axis=1)
+
+
+def _retest(before: np.ndarray, after: np.ndarray, faces: np.ndarray, hit: np.ndarray,
+            radius: float) -> tuple[np.ndarray, float]:
+    """(:func:`self_intersecting_faces` of (``after``, ``faces``), the largest face radius), given ``hit``
+    for ``before`` and ``radius`` >= every face's radius there (:func:`_face_radius`).
+
+    Two faces that intersect have centroids at most two radii apart. Only a face
+    within that reach of a moved face (at its old or new place) can change; each
+    of those is tested among all the faces within reach of it, so its answer is
+    the whole mesh's.
+    """
+    moved = np.isin(faces, np.flatnonzero(np.any(before != after, axis=1))).any(axis=1)
+    if not moved.any():
+        return hit, radius
+    from scipy.spatial import cKDTree
+
+    radius = max(radius, float(_face_radius(after[faces[moved]]).max()))
+    reach = 2.0 * radius * (1.0 + 1e-9)
+    centres = after[faces].mean(axis=1)
+    movers = np.vstack([before[faces[moved]].mean(axis=1), centres[moved]])
+    # Faces farther than two reaches from the moved ones' box play no part.
+    box = np.all((centres >= movers.min(axis=0) - 2 * reach) & (centres <= movers.max(axis=0) + 2 * reach), axis=1)
+    local = np.flatnonzero(box)
+    tree = cKDTree(centres[local])
+
+    def near(points: np.ndarray) -> np.ndarray:
+        found = tree.query_ball_point(points, reach)
+        return local[np.unique(np.concatenate([np.asarray(x, np.int64) for x in found]))]
+
+    changed = near(movers)
+    tested = near(centres[changed])
+    out = hit.copy()
+    out[changed] = self_intersecting_faces(after, faces[tested])[np.searchsorted(tested, changed)]
+    return out, radius
 
 
 def _self_intersections(mesh: trimesh.Trimesh) -> int:
     """Number of faces MeshLab finds intersecting another face of the same mesh."""
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.faces))
-    ms.compute_selection_by_self_intersections_per_face()
-    return int(ms.current_mesh().selected_face_number())
+    return int(np.count_nonzero(self_intersecting_faces(mesh.vertices, mesh.faces)))
