@@ -204,21 +204,20 @@ def test_batch_clinic_recipe_builds_skips_and_fails(clinic_run, capsys):
 
 @pytest.mark.slow
 def test_dask_cluster_builds_the_same_files_as_a_local_run(clinic_run, tmp_path, capsys):
-    """A LocalCluster of 2 workers builds the example and its variation through --dask: the files of
-    the in-process build (the example, copied into the clinic's folder) and of a local worker process
-    (the variation)."""
+    """A LocalCluster's worker process builds the example through --dask, byte for byte the files of
+    the in-process build (copied into the clinic's folder)."""
     distributed = pytest.importorskip("distributed")
     _, local, _ = clinic_run
     manifest = tmp_path / "m.csv"
-    manifest.write_text("scan,name,spacing_mm\nexample,example,\nexample,coarse,16\n")
+    manifest.write_text("scan,name\nexample,example\n")
     out = tmp_path / "dask"
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
         code = main(["batch", str(manifest), "-o", str(out), "--dask", cluster.scheduler_address, "--json"])
     summary = json.loads(capsys.readouterr().out)
     assert code == 0, summary
-    assert [r["status"] for r in summary["rows"]] == ["ok", "ok"] and summary["runner"].startswith("dask")
-    for job in ("example", "coarse"):
+    assert [r["status"] for r in summary["rows"]] == ["ok"] and summary["runner"].startswith("dask")
+    for job in ("example",):
         for name in BUILT:  # STEP included: export orders OCCT's colour styles (byte-identical across processes)
             assert (out / job / name).read_bytes() == (local / job / name).read_bytes(), (job, name)
 

@@ -11,10 +11,10 @@ from splintcad.lattice.lattice import read_lattice
 
 
 @pytest.fixture(scope="module")
-def example_build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("example")
-    assert main(["build", "--example", "-o", str(out)]) == 0
-    return out
+def example_build(cached_build):
+    """The folder of the session's default build of the example (the one other modules share: a full
+    build costs tens of seconds); the second build below goes through the command line."""
+    return cached_build("example").outdir
 
 
 def test_build_writes_lattice_and_report(example_build, capsys):
@@ -100,8 +100,9 @@ def test_lattice_is_deterministic(example_build, tmp_path):
 
 @pytest.mark.slow
 def test_build_outputs_are_deterministic(example_build, tmp_path):
-    """A second `splintcad build --example` in the same process (as a batch script runs them) writes
-    byte-identical lattices, STEP and STL files, and reports the same volumes."""
+    """`splintcad build --example`, run after the session's API build of it in the same process (as a
+    batch script runs them), writes byte-identical lattices, STEP and STL files, and reports the same
+    volumes."""
     out = tmp_path / "again"
     assert main(["build", "--example", "-o", str(out)]) == 0
     for name in ("draft_lattice.obj", "lattice.obj", "splint.step", "top.stl", "bottom.stl", "splint.3mf",
