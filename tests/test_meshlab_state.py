@@ -16,9 +16,10 @@ import subprocess
 import sys
 
 import numpy as np
+import pymeshlab
 import trimesh
 
-from splintcad.mesh.offset import _retest, self_intersecting_faces
+from splintcad.mesh.offset import _Reach, _retest, _unfold, self_intersecting_faces
 
 # Two coplanar triangles (plane z = 0.3 x + 0.7 y) touching where the second's
 # first corner lies on the first's edge: MeshLab's pair test finds them
@@ -52,8 +53,9 @@ def test_self_intersections_do_not_depend_on_former_meshlab_filters():
     assert answers == [[True, True]] * 4, answers
 
 
-def test_retest_near_moved_faces_is_the_whole_mesh_answer():
-    """The fold smoothing's re-test of the faces near moved vertices equals testing every face."""
+def test_fold_smoothing_near_the_folds_is_the_whole_mesh_answer():
+    """The fold smoothing's re-test of the faces near moved vertices equals testing every face, and its
+    smoothing of the folds' neighbourhood equals MeshLab's on the whole mesh."""
     sphere = trimesh.creation.icosphere(subdivisions=3)
     rng = np.random.default_rng(3)
     v = np.asarray(sphere.vertices, float) * 10.0
@@ -63,10 +65,25 @@ def test_retest_near_moved_faces_is_the_whole_mesh_answer():
     across = np.array([sphere.vertex_neighbors[i][0] for i in pushed])
     folded[pushed] += 1.6 * (v[across] - v[pushed])  # each past a neighbour: folds
     hit = self_intersecting_faces(folded, f)
-    assert hit.any()
-    radius = float(np.linalg.norm(folded[f] - folded[f].mean(axis=1)[:, None], axis=2).max())
+    folds = int(hit.sum())
+    assert folds > 0
     moved = folded.copy()
-    moved[pushed[:6]] = v[pushed[:6]]  # half of the dents undone
-    again, _ = _retest(folded, moved, f, hit, radius)
+    moved[pushed[:6]] = v[pushed[:6]]  # half of the folds undone
+    again = _retest(folded, moved, hit, _Reach(folded, f))
     np.testing.assert_array_equal(again, self_intersecting_faces(moved, f))
-    assert again.sum() < hit.sum()
+    assert 0 < again.sum() < hit.sum()
+    # Smoothing the folds' neighbourhood only gives the whole mesh's smoothing, to the bit.
+    smoothed, left = _unfold(folded, f)
+    reference = folded.copy()
+    for _ in range(10):
+        hit = self_intersecting_faces(reference, f)
+        if not hit.any():
+            break
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(reference, f.astype(np.int32), f_scalar_array=hit.astype(float)))
+        ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
+        ms.apply_selection_dilatation()
+        ms.apply_coord_laplacian_smoothing(stepsmoothnum=2, selected=True)
+        reference = ms.current_mesh().vertex_matrix()
+    np.testing.assert_array_equal(smoothed, reference)
+    assert left == self_intersecting_faces(reference, f).sum() < folds

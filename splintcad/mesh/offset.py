@@ -299,11 +299,8 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
     cell, cells = field_cell_size(closed.bounds, offset_mm, cell_size_mm)
     mv, mf, exact = offset_field(closed.vertices, closed.faces, offset_mm, cell)
     mv, mf, pieces = _outer_piece(mv, mf)
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(mv, mf.astype(np.int32)))
-    crossing = _unfold(ms)
-    out = ms.current_mesh()
-    mesh = trimesh.Trimesh(out.vertex_matrix(), out.face_matrix(), process=False)
+    mv, crossing = _unfold(mv, mf)
+    mesh = trimesh.Trimesh(mv, mf, process=False)
     if not mesh.is_watertight:
         raise StageError(f"offset surface is not closed ({pieces} pieces, {capped} open rims capped): "
                          f"the scan may have defects its repair did not mend; please report it with the scan")
@@ -365,31 +362,46 @@ def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarr
     return hit
 
 
-def _unfold(ms: pymeshlab.MeshSet, rounds: int = 10) -> int:
+def _unfold(vertices: np.ndarray, faces: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
     """Smooth away marching-cubes folds: a few pairs of cell-sized triangles
     folded onto each other where the iso-surface grazes a voxel. Two Laplacian
     steps on the folded faces and their neighbours untangle them and move
-    nothing else. Returns the number of self-intersecting faces left.
+    nothing else. Returns the new vertices and the number of self-intersecting
+    faces left.
 
-    After a round only the faces near a moved vertex are tested again
-    (:func:`_retest`): the same answer as testing the whole mesh."""
-    mesh = ms.current_mesh()
-    v, f = mesh.vertex_matrix(), mesh.face_matrix()
+    MeshLab smooths only the folds' neighbourhood (the faces round the folded
+    faces' neighbours: every smoothed vertex keeps its whole ring), not the
+    whole mesh, and after a round only the faces near a moved vertex are tested
+    again (:func:`_retest`): the same answer as on the whole mesh, in a fraction
+    of the time on a large offset."""
+    v = np.asarray(vertices, float).copy()
+    f = np.asarray(faces, np.int64)
     hit = self_intersecting_faces(v, f)
-    radius = _face_radius(v[f]).max(initial=0.0)
+    reach = _Reach(v, f)
+
+    def touching(vertex_mask: np.ndarray) -> np.ndarray:
+        return vertex_mask[f].any(axis=1)
+
     for _ in range(rounds):
         if not hit.any():
             break
-        ms.clear()
-        ms.add_mesh(pymeshlab.Mesh(v, f, f_scalar_array=hit.astype(float)))
+        marked = np.zeros(len(v), bool)
+        marked[f[hit]] = True
+        smoothed = np.zeros(len(v), bool)
+        smoothed[f[touching(marked)]] = True  # the vertices of the dilated selection
+        around = np.flatnonzero(touching(smoothed))
+        used, local = np.unique(f[around], return_inverse=True)
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(v[used], local.reshape(-1, 3).astype(np.int32),
+                                   f_scalar_array=hit[around].astype(float)))
         ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
         ms.apply_selection_dilatation()
         ms.apply_coord_laplacian_smoothing(stepsmoothnum=2, selected=True)
-        moved_v = ms.current_mesh().vertex_matrix()
-        hit, radius = _retest(v, moved_v, f, hit, radius)
-        v = moved_v
-    ms.set_selection_none()
-    return int(np.count_nonzero(hit))
+        moved = v.copy()
+        moved[used] = ms.current_mesh().vertex_matrix()
+        hit = _retest(v, moved, hit, reach)
+        v = moved
+    return v, int(np.count_nonzero(hit))
 
 
 def _face_radius(tri: np.ndarray) -> np.ndarray:
@@ -397,39 +409,47 @@ def _face_radius(tri: np.ndarray) -> np.ndarray:
     return np.linalg.norm(tri - tri.mean(axis=1)[:, None], axis=2).max(axis=1)
 
 
-def _retest(before: np.ndarray, after: np.ndarray, faces: np.ndarray, hit: np.ndarray,
-            radius: float) -> tuple[np.ndarray, float]:
-    """(:func:`self_intersecting_faces` of (``after``, ``faces``), the largest face radius), given ``hit``
-    for ``before`` and ``radius`` >= every face's radius there (:func:`_face_radius`).
+class _Reach:
+    """Which faces can meet which: a k-d tree of the face centroids at the start of the fold
+    smoothing, queried with the reach widened by how far any centroid has moved since (a superset)."""
 
-    Two faces that intersect have centroids at most two radii apart. Only a face
-    within that reach of a moved face (at its old or new place) can change; each
-    of those is tested among all the faces within reach of it, so its answer is
-    the whole mesh's.
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        self.faces = faces
+        self.start = vertices[faces].mean(axis=1)
+        self.tree = cKDTree(self.start)
+        self.drift = 0.0  # largest centroid move so far, mm
+        self.radius = float(_face_radius(vertices[faces]).max(initial=0.0))
+
+    def near(self, points: np.ndarray, reach: float) -> np.ndarray:
+        """Sorted ids of the faces whose centroid may now be within ``reach`` of one of ``points``."""
+        found = self.tree.query_ball_point(points, reach + self.drift)
+        return np.unique(np.concatenate([np.asarray(x, np.int64) for x in found]))
+
+
+def _retest(before: np.ndarray, after: np.ndarray, hit: np.ndarray, reach: _Reach) -> np.ndarray:
+    """:func:`self_intersecting_faces` of (``after``, ``reach.faces``), given ``hit`` for ``before``.
+
+    Two faces that intersect have centroids at most two face radii apart (a
+    face's radius: its farthest corner from its centroid, :func:`_face_radius`).
+    Only a face within that reach of a moved face (at its old or new place) can
+    change; each of those is tested among all the faces within reach of it, so
+    its answer is the whole mesh's.
     """
-    moved = np.isin(faces, np.flatnonzero(np.any(before != after, axis=1))).any(axis=1)
+    faces = reach.faces
+    moved = np.any(before != after, axis=1)[faces].any(axis=1)
     if not moved.any():
-        return hit, radius
-    from scipy.spatial import cKDTree
-
-    radius = max(radius, float(_face_radius(after[faces[moved]]).max()))
-    reach = 2.0 * radius * (1.0 + 1e-9)
-    centres = after[faces].mean(axis=1)
-    movers = np.vstack([before[faces[moved]].mean(axis=1), centres[moved]])
-    # Faces farther than two reaches from the moved ones' box play no part.
-    box = np.all((centres >= movers.min(axis=0) - 2 * reach) & (centres <= movers.max(axis=0) + 2 * reach), axis=1)
-    local = np.flatnonzero(box)
-    tree = cKDTree(centres[local])
-
-    def near(points: np.ndarray) -> np.ndarray:
-        found = tree.query_ball_point(points, reach)
-        return local[np.unique(np.concatenate([np.asarray(x, np.int64) for x in found]))]
-
-    changed = near(movers)
-    tested = near(centres[changed])
+        return hit
+    new_centres = after[faces[moved]].mean(axis=1)
+    reach.drift = max(reach.drift, float(np.linalg.norm(new_centres - reach.start[moved], axis=1).max()))
+    reach.radius = max(reach.radius, float(_face_radius(after[faces[moved]]).max()))
+    span = 2.0 * reach.radius * (1.0 + 1e-9)
+    changed = reach.near(np.vstack([before[faces[moved]].mean(axis=1), new_centres]), span)
+    tested = reach.near(after[faces[changed]].mean(axis=1), span)
     out = hit.copy()
     out[changed] = self_intersecting_faces(after, faces[tested])[np.searchsorted(tested, changed)]
-    return out, radius
+    return out
 
 
 def _self_intersections(mesh: trimesh.Trimesh) -> int:
