@@ -26,9 +26,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
+from OCP.IMeshTools import IMeshTools_Parameters
 
 from . import __version__
 from .brep.occ import compound, subshapes
+from .brep.workers import default_workers, fork_pool
 from .errors import StageError
 from .io import atomic_path
 from .lattice.lattice import edge_loops
@@ -221,9 +223,15 @@ def renumber_occurrences(step: bytes) -> bytes:
         lambda m: b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('%d'" % next(number) + re.sub(rb"\r?\n", b"", m.group(1)), step)
 
 
-def _mesh_absolute(shape, deflection_mm: float, angular_deflection_deg: float) -> int:
+def _mesh_absolute(shape, deflection_mm: float, angular_deflection_deg: float, parallel: bool = False) -> int:
     """Triangulate the B-rep in place with an absolute chordal deflection (mm); returns the number
     of faces BRepMesh left without triangulation.
+
+    The deflection is checked inside every face, not only on free-form ones
+    (``EnableControlSurfaceDeflectionAllSurfaces``): on spheres BRepMesh
+    otherwise keeps its first grid, and a 3 mm trimmed sphere's facets came out
+    0.12 mm off at 0.05 mm. ``parallel`` meshes the faces in OCCT's threads
+    (the same triangulation).
 
     BRepMesh leaves a face bare when it cannot mesh it: a sliver a boolean
     leaves, e.g. a bar's cylinder between its seam and two curves where the
@@ -239,8 +247,14 @@ def _mesh_absolute(shape, deflection_mm: float, angular_deflection_deg: float) -
     if not deflection_mm > 0:
         raise ValueError(f"deflection_mm must be > 0, got {deflection_mm}")
     wrapped = getattr(shape, "wrapped", shape)
+    params = IMeshTools_Parameters()
+    params.Deflection = float(deflection_mm)
+    params.Angle = math.radians(angular_deflection_deg)
+    params.Relative = False
+    params.InParallel = bool(parallel)
+    params.EnableControlSurfaceDeflectionAllSurfaces = True
     # The constructor meshes the shape (a further Perform() would only check it all again).
-    mesher = BRepMesh_IncrementalMesh(wrapped, float(deflection_mm), False, math.radians(angular_deflection_deg), True)
+    mesher = BRepMesh_IncrementalMesh(wrapped, params)
     if not mesher.IsDone():
         raise StageError("BRepMesh_IncrementalMesh failed")
     return sum(BRep_Tool.Triangulation_s(f, TopLoc_Location()) is None for f in subshapes(wrapped, TopAbs_FACE))
@@ -748,7 +762,7 @@ DEVIATION_SLACK = 1.5
 
 
 def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflection_deg: float = 30.0,
-              name: str = "part", brep_volume_mm3: float | None = None) -> PartMesh:
+              name: str = "part", brep_volume_mm3: float | None = None, parallel: bool = True) -> PartMesh:
     """Tessellate a B-rep into a closed 2-manifold :class:`PartMesh` (absolute deflection, mm).
 
     Sliver faces BRepMesh leaves bare are filled from their edges' nodes
@@ -772,6 +786,8 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
         name: what to call the shape in errors.
         brep_volume_mm3: the shape's volume when already known (integrating
             it again costs seconds on a splint part).
+        parallel: mesh the faces in OCCT's threads (the same mesh); False in
+            a forked worker process, whose parent's thread pool it cannot use.
 
     Raises :class:`StageError` when the mesh is not closed or keeps a pinched
     edge, or its volume differs from the B-rep's by more than the deflection
@@ -784,7 +800,7 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
         if refinement:
             BRepTools.Clean_s(shape.wrapped)
             deflection *= 0.5
-        filled = _mesh_absolute(shape, deflection, angular_deflection_deg)
+        filled = _mesh_absolute(shape, deflection, angular_deflection_deg, parallel)
         vertices, faces, face_ids = brep_mesh(shape.wrapped, return_face_ids=True, fill_tolerance_mm=deflection)
         deviation = chordal_deviation(shape.wrapped, vertices, faces, face_ids)
         if deviation > DEVIATION_SLACK * float(deflection_mm) and refinement < MAX_REFINEMENTS:
@@ -824,6 +840,65 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
     if abs(mesh.volume - brep_volume) > allowed:
         raise StageError(f"{name}: mesh volume {mesh.volume:.1f} mm3 vs B-rep {brep_volume:.1f} mm3")
     return PartMesh(vertices, faces, deflection, deviation, cracks, flips, splits, refinement, filled)
+
+
+_TO_MESH: dict[int, dict[str, tuple[object, dict]]] = {}
+"""Per :class:`PartMeshJobs`, ``{name: (shape, part_mesh keywords)}``: forked workers inherit it, so
+the shapes are not sent to them."""
+
+
+def _mesh_in_worker(token: int, name: str) -> PartMesh:
+    shape, kwargs = _TO_MESH[token][name]
+    return part_mesh(shape, **kwargs, parallel=False)  # OCCT's thread pool is the parent's
+
+
+class PartMeshJobs:
+    """:func:`part_mesh` of several shapes side by side, one forked worker process per shape, while the
+    caller goes on; :meth:`result` waits for them.
+
+    The workers inherit the shapes (nothing is serialised but the meshes coming
+    back) and mesh them serially, each as :func:`part_mesh` does in this
+    process, so the meshes are the same. With ``workers`` 1 (default
+    :func:`splintcad.brep.workers.default_workers`) or one shape, :meth:`result`
+    meshes them here instead. ``shapes``: ``{name: build123d Shape}``;
+    ``volumes``: ``{name: B-rep volume mm^3}`` where known; ``labels``:
+    ``{name: what errors call it}``.
+    """
+
+    def __init__(self, shapes: Mapping[str, object], deflection_mm: float = STL_DEFLECTION_MM,
+                 angular_deflection_deg: float = 30.0, volumes: Mapping[str, float] | None = None,
+                 labels: Mapping[str, str] | None = None, workers: int | None = None):
+        self._jobs = {name: (shape, {"deflection_mm": deflection_mm, "angular_deflection_deg": angular_deflection_deg,
+                                     "name": (labels or {}).get(name, name),
+                                     "brep_volume_mm3": (volumes or {}).get(name)})
+                      for name, shape in shapes.items()}
+        workers = min(default_workers() if workers is None else int(workers), len(self._jobs))
+        self._pool = self._futures = None
+        if workers > 1:
+            self._token = id(self)
+            _TO_MESH[self._token] = self._jobs  # before the first submit: the workers fork then
+            self._pool = fork_pool(workers)
+            try:
+                self._futures = {name: self._pool.submit(_mesh_in_worker, self._token, name) for name in self._jobs}
+            except BaseException:
+                self.close()
+                raise
+
+    def close(self) -> None:
+        """End the workers (also when their meshes are not wanted any more)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+            _TO_MESH.pop(self._token, None)
+
+    def result(self) -> dict[str, PartMesh]:
+        """``{name: PartMesh}`` in the order of ``shapes``; raises what :func:`part_mesh` raised."""
+        if self._futures is None:
+            return {name: part_mesh(shape, **kwargs) for name, (shape, kwargs) in self._jobs.items()}
+        try:
+            return {name: future.result() for name, future in self._futures.items()}
+        finally:
+            self.close()
 
 
 def write_stl(mesh: PartMesh, path: str | os.PathLike) -> Path:

@@ -7,6 +7,7 @@ import struct
 
 import numpy as np
 import pytest
+import trimesh
 
 from splintcad.errors import InputError
 from splintcad.params import DesignParams
@@ -53,6 +54,23 @@ def test_raster_paints_the_nearest_triangle_in_front():
         assert at(4, 4) == (0, 0, 255, 255)  # both: the near one
         assert at(1, 1) == (255, 0, 0, 255)  # the far one alone
         assert at(9, 9)[3] == 0 and at(11.5, 0.5)[3] == 0
+
+
+def test_raster_covers_a_closed_mesh_without_gaps():
+    """A whole sphere (front and back, hundreds of small triangles sharing edges) fills its disc:
+    every pixel well inside is painted with a front triangle's colour, none well outside."""
+    from splintcad.analysis.pictures import raster
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    v, f = sphere.vertices, sphere.faces
+    front = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2] > 0
+    colours = np.where(front[:, None], [0.5, 0.5, 0.5], [0.0, 0.0, 1.0])  # the back ones blue
+    lo, hi = np.array([-12.0, -12.0]), np.array([12.0, 12.0])
+    img = raster(v, f, colours, lo, hi, width_px=240)
+    y, x = (np.indices(img.shape[:2]) + 0.5) / 10.0 - 12.0  # pixel centres, mm
+    r = np.hypot(x, y)
+    assert (img[r < 9.8] == (128, 128, 128, 255)).all()
+    assert (img[r > 10.1, 3] == 0).all()
 
 
 @pytest.mark.slow

@@ -245,6 +245,41 @@ def test_part_mesh_reports_triangles_and_deviation(part):
     assert facts["closed_2_manifold"]
 
 
+def test_node_sphere_is_meshed_within_the_deflection_at_once():
+    """A node sphere where three bars meet: BRepMesh keeps its first grid on a sphere unless it checks
+    the deflection inside every face, which left it 0.076 mm off at 0.05 mm (meshed again finer)."""
+    from build123d import Cylinder, Pos, Rot, Sphere
+
+    from splintcad.export import part_mesh
+
+    hub = Sphere(3.125)
+    for turn in (0, 120, 240):
+        hub = hub + Rot(0, 90, turn) * Pos(0, 0, 5) * Cylinder(2, 10)
+    m = part_mesh(hub, 0.05)
+    assert m.refinements == 0 and m.deflection_mm == 0.05
+    assert m.chordal_deviation_mm <= 0.05
+
+
+def test_part_meshes_in_workers_are_the_ones_made_here(part):
+    """PartMeshJobs meshes each shape in a forked worker (serial BRepMesh) exactly as part_mesh does
+    here (in OCCT's threads): the same vertices and triangles."""
+    import copy
+
+    from build123d import Pos
+
+    from splintcad.export import PartMeshJobs, part_mesh
+
+    # A copy of its own (a moved shape shares the faces, so meshing one would mesh both here).
+    shapes = {"top": copy.deepcopy(part), "bottom": Pos(0, 0, 50) * copy.deepcopy(part)}
+    jobs = PartMeshJobs(shapes, 0.05, workers=2)  # first: the workers mesh their own copies
+    there = jobs.result()
+    assert list(there) == ["top", "bottom"]
+    for name, shape in shapes.items():
+        here = part_mesh(shape, 0.05)
+        assert np.array_equal(here.vertices, there[name].vertices) and np.array_equal(here.faces, there[name].faces)
+        assert here.facts() == there[name].facts()
+
+
 def test_3mf(part, tmp_path):
     # With the default 30 deg angular limit both B-rep routes came out 0.9-1.0 % short
     # (faceting of 2 mm bars), at the tolerance; 10 deg measures the mesh, not the facets.

@@ -7,11 +7,11 @@ histogram; ``tradeoff_png``: the design-by-target search.
 
 Views are orthographic projections on the limb frame (axis ``a`` to the
 right; dorsal view: lateral ``e`` up, looking along ``-d``; side view: dorsal
-``d`` up, looking along ``e``). The preview's triangles are painted far to
-near into one image per view (:func:`raster`, Pillow), the stress view's
-bars drawn as lines by depth order (painter's algorithm); the same input
-gives the same image. PNGs carry no software or
-time stamp.
+``d`` up, looking along ``e``). The preview's triangles are drawn into one
+image per view through a depth buffer (:func:`raster`, numpy), the stress
+view's bars as lines by depth order (painter's algorithm); the figures have
+fixed layouts; the same input gives the same image. PNGs carry no software
+or time stamp.
 """
 
 from __future__ import annotations
@@ -47,6 +47,15 @@ def view_bases(axis: np.ndarray, dorsal: np.ndarray) -> dict[str, np.ndarray]:
     return {"dorsal view": np.stack([a, e, d]), "side view": np.stack([a, d, -e])}
 
 
+def _two_views(rows: tuple[float, float]) -> tuple:
+    """A 12 x 4.8 in figure with two axes side by side at the fixed figure height ``rows`` (bottom,
+    height; fractions): a fixed layout, since a layout engine costs more than drawing the views."""
+    fig = plt.figure(figsize=(12, 4.8))
+    bottom, height = rows
+    axes = [fig.add_axes((left, bottom, 0.45, height)) for left in (0.045, 0.535)]
+    return fig, axes
+
+
 def _finish(ax, points2d: np.ndarray, title: str, pad: float | None = None) -> None:
     lo, hi = points2d.min(axis=0), points2d.max(axis=0)
     pad = 0.05 * float((hi - lo).max()) if pad is None else pad
@@ -65,7 +74,7 @@ RASTER_WIDTH_PX = 900
 def preview_png(skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "") -> bytes:
     """The parts (``{name: trimesh}``) on the skin (trimesh or None), dorsal and side views."""
     bases = view_bases(axis, dorsal)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), layout="constrained")
+    fig, axes = _two_views((0.10, 0.80))
     meshes = ([(skin.vertices, skin.faces, SKIN)] if skin is not None else []) + \
              [(m.vertices, m.faces, PART_COLOURS.get(k, np.array([0.5, 0.7, 0.4]))) for k, m in parts.items()]
     # one depth test over all meshes together, so parts hide the skin behind them
@@ -107,38 +116,92 @@ def _draw_colours(ax, vertices, faces, basis, colours, lo, hi) -> None:
     ax.imshow(image, extent=(lo[0], hi[0], lo[1], top), origin="lower", interpolation="antialiased")
 
 
+#: Pixel rows of triangles (bounding-box pixels, an upper bound) a raster pass handles at once.
+RASTER_CHUNK = 4_000_000
+
+
 def raster(p: np.ndarray, faces: np.ndarray, colours: np.ndarray, lo: np.ndarray, hi: np.ndarray,
            width_px: int = RASTER_WIDTH_PX) -> np.ndarray:
     """(h, w, 4) RGBA image (uint8; transparent where no triangle is; row 0 at ``lo[1]``) of the
     triangles ``faces`` over the points ``p`` ((n, 3): screen x and y in mm, then depth, larger
     nearer), each filled with its colour ((m, 3), 0..1), over the box lo..hi (mm).
 
-    Painter's algorithm: far to near (stable in depth), each triangle filled by Pillow's polygon
-    fill (C; a bare call per triangle, far cheaper than one matplotlib path each); no antialiasing,
-    so neighbouring triangles leave no seams.
+    A depth buffer, vectorised over all triangles at once: each triangle's
+    span on every pixel row it crosses (at the pixels' centres), its depth
+    plane evaluated at the pixels of the span, and each pixel given its
+    nearest triangle (among equally near ones the first in ``faces``, so the
+    same input gives the same image). No antialiasing, so neighbouring
+    triangles leave no seams.
     """
-    from PIL import Image, ImageDraw
-
     scale = width_px / float(hi[0] - lo[0])
     w, h = int(width_px), max(1, int(math.ceil(float(hi[1] - lo[1]) * scale)))
-    xy = (p[:, :2] - lo) * scale
-    xy[:, 1] = h - xy[:, 1]  # image rows run downwards
-    order = np.argsort(p[faces, 2].mean(axis=1), kind="stable")
-    corners = xy[faces[order]].reshape(-1, 6).tolist()
-    fills = [(*c, 255) for c in np.clip(np.rint(255 * colours[order]), 0, 255).astype(int).tolist()]
-    image = Image.new("RGBA", (w, h), (0, 0, 0, 0))
-    draw = ImageDraw.Draw(image)
-    polygon = draw.polygon
-    for q, c in zip(corners, fills):  # Pillow fills one polygon per call
-        polygon(q, fill=c)
-    return np.asarray(image)[::-1]
+    xy = (np.asarray(p[:, :2], float) - lo) * scale  # pixel units, pixel (i, j) centred at (i + .5, j + .5)
+    faces = np.asarray(faces, np.int64)
+    x, y, z = xy[faces, 0], xy[faces, 1], np.asarray(p[:, 2], float)[faces]  # (m, 3) each
+    area = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
+    ok = np.abs(area) > 1e-9  # a sliver of no area covers no pixel centre
+    safe = np.where(ok, area, 1.0)
+    # The depth plane z = z0 + gx (x - x0) + gy (y - y0) of each triangle.
+    gx = ((z[:, 1] - z[:, 0]) * (y[:, 2] - y[:, 0]) - (z[:, 2] - z[:, 0]) * (y[:, 1] - y[:, 0])) / safe
+    gy = ((x[:, 1] - x[:, 0]) * (z[:, 2] - z[:, 0]) - (x[:, 2] - x[:, 0]) * (z[:, 1] - z[:, 0])) / safe
+    j0 = np.clip(np.ceil(y.min(axis=1) - 0.5), 0, h).astype(np.int64)
+    j1 = np.clip(np.floor(y.max(axis=1) - 0.5), -1, h - 1).astype(np.int64)
+    rows = np.where(ok, np.maximum(j1 - j0 + 1, 0), 0)
+    width = np.minimum(np.ceil(x.max(axis=1) - x.min(axis=1)) + 1, w).astype(np.int64)
+    ends = np.cumsum(rows * width)
+    cuts = np.searchsorted(ends, np.arange(RASTER_CHUNK, int(ends[-1]) if len(ends) else 0, RASTER_CHUNK))
+    zmin, zmax = z.min(axis=1), z.max(axis=1)
+    # Corners by height, and the slopes dx/dy of the edges low-high, low-mid and mid-high.
+    by_y = np.argsort(y, axis=1, kind="stable")
+    sx, sy = np.take_along_axis(x, by_y, axis=1), np.take_along_axis(y, by_y, axis=1)
+    run = sx[:, [2, 1, 2]] - sx[:, [0, 0, 1]]
+    rise = sy[:, [2, 1, 2]] - sy[:, [0, 0, 1]]
+    slope = np.where(rise > 0, run / np.where(rise > 0, rise, 1.0), 0.0)
+    rgb = np.clip(np.rint(255 * np.asarray(colours, float)), 0, 255).astype(np.uint8)
+    none = len(faces)  # owner of an empty pixel
+    depth = np.full(w * h, -np.inf)
+    owner = np.full(w * h, none, dtype=np.int64)
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(faces)]):  # a few chunks, each vectorised
+        t = np.repeat(np.arange(a, b), rows[a:b])  # one entry per (triangle, pixel row)
+        if not len(t):
+            continue
+        first = np.cumsum(rows[a:b]) - rows[a:b]
+        j = j0[t] + np.arange(len(t)) - np.repeat(first, rows[a:b])
+        yc = j + 0.5
+        # The row's centre line crosses the long edge (lowest to highest corner) and one of the others.
+        dy = yc - sy[t, 0]
+        x_long = sx[t, 0] + dy * slope[t, 0]
+        x_short = np.where(yc < sy[t, 1], sx[t, 0] + dy * slope[t, 1], sx[t, 1] + (yc - sy[t, 1]) * slope[t, 2])
+        xl, xr = np.minimum(x_long, x_short), np.maximum(x_long, x_short)
+        i0 = np.clip(np.ceil(xl - 0.5), 0, w).astype(np.int64)
+        i1 = np.clip(np.floor(xr - 0.5), -1, w - 1).astype(np.int64)
+        n = np.maximum(i1 - i0 + 1, 0)
+        tt = np.repeat(t, n)  # one entry per covered pixel
+        if not len(tt):
+            continue
+        i = np.repeat(i0, n) + np.arange(len(tt)) - np.repeat(np.cumsum(n) - n, n)
+        jj = np.repeat(j, n)
+        zt = z[tt, 0] + gx[tt] * (i + 0.5 - x[tt, 0]) + gy[tt] * (jj + 0.5 - y[tt, 0])
+        zt = np.clip(zt, zmin[tt], zmax[tt])  # no overshoot on thin triangles
+        pix = jj * w + i
+        # Nearest per pixel; among equally near ones the first triangle (earlier chunks hold smaller ones).
+        before = depth.copy()
+        np.maximum.at(depth, pix, zt)
+        owner[depth > before] = none
+        best = zt == depth[pix]
+        np.minimum.at(owner, pix[best], tt[best])
+    image = np.zeros((h * w, 4), dtype=np.uint8)
+    hit = owner < none
+    image[hit, :3] = rgb[owner[hit]]
+    image[hit, 3] = 255
+    return image.reshape(h, w, 4)
 
 
 def stress_png(nodes: np.ndarray, bars: np.ndarray, stress_mpa: np.ndarray, axis: np.ndarray, dorsal: np.ndarray,
                yield_mpa: float, loaded: np.ndarray = (), supports: np.ndarray = (), title: str = "") -> bytes:
     """Bars coloured by stress (MPa, colour scale 0 .. yield), two views of the near half each."""
     bases = view_bases(axis, dorsal)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), layout="constrained")
+    fig, axes = _two_views((0.30, 0.60))
     cmap = plt.get_cmap("inferno_r")
     norm = matplotlib.colors.Normalize(0.0, float(yield_mpa))
     for ax, (name, basis) in zip(axes, bases.items()):
@@ -157,7 +220,7 @@ def stress_png(nodes: np.ndarray, bars: np.ndarray, stress_mpa: np.ndarray, axis
         _finish(ax, p[:, :2], f"{name} (near half)")
     axes[1].legend(loc="lower right", fontsize=8)
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=list(axes), orientation="horizontal", shrink=0.6, aspect=40,
+    fig.colorbar(sm, cax=fig.add_axes((0.2, 0.12, 0.6, 0.035)), orientation="horizontal",
                  label="bar stress (von Mises), MPa; end of the scale = yield")
     fig.suptitle(title or "bar stress under bending", fontsize=11)
     return _png(fig)
@@ -175,7 +238,7 @@ def holes_png(bin_edges_mm: np.ndarray, counts: np.ndarray, closed: int, title: 
     ax.set_ylabel("triangles")
     ax.set_title(title or "hole sizes", fontsize=11)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.13, top=0.91)  # fixed: a layout engine costs more than the plot
     return _png(fig)
 
 

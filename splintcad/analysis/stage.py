@@ -66,6 +66,17 @@ def part_meshes(splint) -> dict[str, trimesh.Trimesh]:
 
 def stage_analysis(state) -> dict:
     """Strength, ventilation and printing facts; pictures and report.html queued for writing."""
+    splint = state.splint
+    # The parts' tessellation runs in worker processes meanwhile (the STL writers reuse it).
+    jobs = splint.mesh_jobs() if splint is not None else None
+    try:
+        return _analyse(state, jobs)
+    finally:
+        if jobs is not None:
+            jobs.close()
+
+
+def _analyse(state, jobs) -> dict:
     p = state.params
     lattice = state.lattice
     splint = state.splint
@@ -77,21 +88,23 @@ def stage_analysis(state) -> dict:
                                 keep_going=True)
     vent = ventilation(lattice, p.bar_radius_mm)
     bed = Bed(p.bed_x_mm, p.bed_y_mm, p.bed_z_mm)
-    if splint is not None:
-        meshes = part_meshes(splint)
-        downs = {"top": -splint.plane.normal, "bottom": splint.plane.normal}
-        printing = print_plan(meshes, downs, bed, p.density_g_cm3, p.cost_per_kg, use_slicer=p.slicer == "auto")
-    else:
-        meshes, printing = {}, None
     bending = strength.cases.get("bending")
-    pngs = {"preview.png": pictures.preview_png(state.scan, meshes, state.axis.direction, dorsal,
-                                                "parts on the skin" if meshes else "skin")}
+    pngs = {}
     if bending is not None:
         pngs["stress.png"] = pictures.stress_png(lattice.vertices, strength.frame.bars, bending.solution.stress_mpa,
                                                  state.axis.direction, dorsal, strength.frame.material.yield_mpa,
                                                  bending.loaded_nodes, bending.support_nodes,
                                                  f"bar stress under bending at {p.design_load_n:g} N")
     pngs["holes.png"] = pictures.holes_png(vent.bin_edges_mm, vent.histogram, vent.closed_holes)
+    if splint is not None:
+        splint.adopt_meshes(jobs)
+        meshes = part_meshes(splint)
+        downs = {"top": -splint.plane.normal, "bottom": splint.plane.normal}
+        printing = print_plan(meshes, downs, bed, p.density_g_cm3, p.cost_per_kg, use_slicer=p.slicer == "auto")
+    else:
+        meshes, printing = {}, None
+    pngs = {"preview.png": pictures.preview_png(state.scan, meshes, state.axis.direction, dorsal,
+                                                "parts on the skin" if meshes else "skin"), **pngs}
     facts = getattr(state, "facts", {}) or {}
     target = facts.get("target")
     if target and target.get("table"):

@@ -99,9 +99,20 @@ def worker_pool(bars: BarSet, workers: int) -> ProcessPoolExecutor | None:
     # fork: workers inherit the bars and the imports (spawn would re-import
     # OCP per worker, ~1-2 s, and re-run an unguarded __main__). The pool is
     # made before this process runs any threaded OCCT code.
+    return fork_pool(workers, _init_worker, (bars,))
+
+
+def fork_pool(workers: int, initializer=worker_init, initargs: tuple = ()) -> WorkerPool:
+    """A :class:`WorkerPool` of ``workers`` forked processes (spawned where there is no fork).
+
+    Forked workers inherit this process's imports and data (module globals set
+    before the first job is submitted, when the workers start). They must not
+    use OCCT's thread pool (parallel BRepMesh, booleans or checks) once this
+    process has: its threads are not copied.
+    """
     methods = multiprocessing.get_all_start_methods()
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    return WorkerPool(workers, mp_context=ctx, initializer=_init_worker, initargs=(bars,))
+    return WorkerPool(workers, mp_context=ctx, initializer=initializer, initargs=initargs)
 
 
 def mesh_union_volume() -> tuple[float, int]:

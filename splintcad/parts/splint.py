@@ -36,7 +36,7 @@ from OCP.TopAbs import TopAbs_FACE
 from ..brep.occ import compound, from_brep, subshapes, to_brep
 from ..brep.solid import build_solid
 from ..errors import StageError
-from ..export import export_step, part_mesh, weight_g, write_3mf, write_stl
+from ..export import PartMeshJobs, export_step, part_mesh, weight_g, write_3mf, write_stl
 from ..lattice.lattice import Lattice
 from ..mesh.axis import LimbAxis
 from ..params import DesignParams
@@ -143,6 +143,20 @@ class Splint:
             self._meshes[key] = part_mesh(self.part(name), deflection, name=f"{name}.stl",
                                           brep_volume_mm3=self.report["parts"][name]["volume_mm3"])
         return self._meshes[key]
+
+    def mesh_jobs(self, deflection_mm: float | None = None) -> PartMeshJobs:
+        """Start meshing the parts :meth:`mesh` has not made yet side by side in worker processes; hand
+        the jobs to :meth:`adopt_meshes` once the caller has done its other work."""
+        deflection = self.params.stl_deflection_mm if deflection_mm is None else float(deflection_mm)
+        todo = {p.label: p for p in self.parts if (p.label, deflection) not in self._meshes}
+        return PartMeshJobs(todo, deflection, volumes={n: self.report["parts"][n]["volume_mm3"] for n in todo},
+                            labels={n: f"{n}.stl" for n in todo})
+
+    def adopt_meshes(self, jobs: PartMeshJobs, deflection_mm: float | None = None) -> None:
+        """Wait for :meth:`mesh_jobs`' meshes and keep them as :meth:`mesh`'s."""
+        deflection = self.params.stl_deflection_mm if deflection_mm is None else float(deflection_mm)
+        for name, mesh in jobs.result().items():
+            self._meshes[(name, deflection)] = mesh
 
     def mesh_facts(self, deflection_mm: float | None = None) -> dict:
         """``{part: PartMesh.facts()}``: triangle count, worst chordal deviation, repairs."""
