@@ -112,21 +112,71 @@ class Section:
 def sections(mesh: trimesh.Trimesh, axis: LimbAxis, step_mm: float = 2.0) -> tuple[np.ndarray, list[Section]]:
     """The skin cut every ``step_mm`` along the axis, distal to proximal: (heights t, non-empty sections).
 
-    One ``mesh_multiplane`` call for all heights; each section's segments are
-    labelled by closed curve (:func:`section_loops`).
+    All heights in one pass (:func:`plane_sections`); each section's segments
+    are labelled by closed curve.
     """
     t = np.arange(axis.t_distal + 0.5 * step_mm, axis.t_proximal, step_mm)
-    lines, to_3d, _ = trimesh.intersections.mesh_multiplane(
-        mesh, plane_origin=axis.origin, plane_normal=axis.direction, heights=t)
+    seg, plane, edge_keys = plane_sections(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64),
+                                           axis.origin, axis.direction, t)
+    loop = curve_labels(edge_keys)
+    lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    bounds = np.searchsorted(plane, np.arange(len(t) + 1))
     out = []
-    for k, segs2d in enumerate(lines):  # one iteration per section, vectorised inside
-        if len(segs2d) == 0:
-            continue
-        seg = plane_to_world(segs2d, to_3d[k])
-        labels, n = section_loops(seg)
-        lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
-        out.append(Section(k, float(t[k]), seg, labels, lengths, np.bincount(labels, lengths, minlength=n)))
+    for k in np.flatnonzero(np.diff(bounds)):  # one iteration per section, vectorised inside
+        rows = slice(bounds[k], bounds[k + 1])
+        _, labels = np.unique(loop[rows], return_inverse=True)
+        out.append(Section(int(k), float(t[k]), seg[rows], labels, lengths[rows],
+                           np.bincount(labels, lengths[rows])))
     return t, out
+
+
+def plane_sections(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray, normal: np.ndarray,
+                   heights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A mesh cut by the parallel planes ``(p - origin) . normal = h`` for every ``h`` in ``heights``
+    (ascending), all planes in one vectorised pass.
+
+    A vertex counts as above a plane when strictly above it, so every crossed
+    face gives one segment between the points where two of its edges cross,
+    and a vertex lying on a plane is no special case. Returns the (n, 2, 3)
+    segments sorted by plane, the (n,) plane index of each, and (n, 2) keys
+    of their end points (edge and plane: the two faces of an edge give their
+    common point the same key, which links the segments into curves).
+    """
+    normal = np.asarray(normal, float) / np.linalg.norm(normal)
+    heights = np.asarray(heights, float)
+    h = (vertices - np.asarray(origin, float)) @ normal
+    hf = h[faces]
+    # Plane k crosses a face when some corner is above it and some is not: min <= t_k < max.
+    first = np.searchsorted(heights, hf.min(axis=1), side="left")
+    count = np.searchsorted(heights, hf.max(axis=1), side="left") - first
+    face = np.repeat(np.arange(len(faces)), count)
+    start = np.cumsum(count) - count
+    plane = first[face] + np.arange(len(face)) - start[face]
+    order = np.argsort(plane, kind="stable")
+    face, plane = face[order], plane[order]
+    above = hf[face] > heights[plane][:, None]
+    # The two edges (corner i -> corner i+1) whose ends lie on both sides, per crossed face.
+    crossing = above != np.roll(above, -1, axis=1)
+    row, corner = np.nonzero(crossing)
+    a = faces[face[row], corner]
+    b = faces[face[row], (corner + 1) % 3]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)  # each edge the same way round from both its faces
+    s = (heights[plane[row]] - h[lo]) / (h[hi] - h[lo])
+    points = vertices[lo] + s[:, None] * (vertices[hi] - vertices[lo])
+    keys = (lo * len(vertices) + hi) * len(heights) + plane[row]
+    return points.reshape(-1, 2, 3), plane, keys.reshape(-1, 2)
+
+
+def curve_labels(edge_keys: np.ndarray) -> np.ndarray:
+    """The closed curve of each section segment, from its two end points' keys (:func:`plane_sections`)."""
+    if len(edge_keys) == 0:
+        return np.zeros(0, np.int64)
+    _, node = np.unique(edge_keys, return_inverse=True)
+    node = node.reshape(-1, 2)
+    n_nodes = int(node.max()) + 1
+    graph = coo_matrix((np.ones(len(node)), (node[:, 0], node[:, 1])), shape=(n_nodes, n_nodes))
+    _, node_label = connected_components(graph, directed=False)
+    return node_label[node[:, 0]]
 
 
 def profile(mesh: trimesh.Trimesh, axis: LimbAxis, step_mm: float = 2.0) -> Profile:
@@ -145,21 +195,3 @@ def profile(mesh: trimesh.Trimesh, axis: LimbAxis, step_mm: float = 2.0) -> Prof
         mid = c.segments[main].mean(axis=1)
         centre[k] = c.lengths[main] @ mid / c.lengths[main].sum()
     return Profile(t, loops, width, depth, perim, centre)
-
-
-def plane_to_world(segs2d: np.ndarray, to_3d: np.ndarray) -> np.ndarray:
-    """(n, 2, 2) plane segments from ``mesh_multiplane`` back to (n, 2, 3) world points."""
-    flat = np.column_stack([segs2d.reshape(-1, 2), np.zeros(2 * len(segs2d))])
-    return trimesh.transform_points(flat, to_3d).reshape(-1, 2, 3)
-
-
-def section_loops(segments: np.ndarray, tol_mm: float = 1e-6) -> tuple[np.ndarray, int]:
-    """Label each (2, 3) section segment with the closed curve it belongs to."""
-    pts = segments.reshape(-1, 3)
-    keys = np.round(pts / max(tol_mm, 1e-9)).astype(np.int64)
-    _, node = np.unique(keys, axis=0, return_inverse=True)
-    node = node.ravel().reshape(-1, 2)
-    n_nodes = int(node.max()) + 1
-    graph = coo_matrix((np.ones(len(node)), (node[:, 0], node[:, 1])), shape=(n_nodes, n_nodes))
-    n, node_label = connected_components(graph, directed=False)
-    return node_label[node[:, 0]], n

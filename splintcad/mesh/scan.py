@@ -326,9 +326,9 @@ def boundary_components(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     A component is one rim (or hole); rims meeting at a vertex share a component.
     """
     edges = mesh.edges  # directed, per face
-    key = np.sort(edges, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    boundary = edges[counts[inverse.ravel()] == 1]
+    once = np.zeros(len(edges), bool)
+    once[trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)] = True
+    boundary = edges[once]  # in face order
     if len(boundary) == 0:
         return boundary, np.zeros(0, np.int64)
     labels = trimesh.graph.connected_component_labels(boundary, node_count=len(mesh.vertices))
