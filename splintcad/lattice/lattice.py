@@ -47,14 +47,32 @@ class Surface:
         """The surface as a trimesh (not processed: vertex order is kept)."""
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        """Unsigned distance in mm from each point to the surface (libigl's AABB tree: exact)."""
+    @cached_property
+    def _tree(self) -> tuple:
+        """libigl's AABB tree of the surface with the arrays it was built on, made once (a build
+        measures the same patch's lattices several times)."""
+        vertices = np.ascontiguousarray(self.vertices, float)
+        faces = np.ascontiguousarray(self.faces, np.int64)
+        tree = igl.AABB()
+        tree.init(vertices, faces)
+        return tree, vertices, faces
+
+    def __getstate__(self) -> dict:
+        # The tree and the trimesh are caches: rebuilt on demand after unpickling.
+        return {k: v for k, v in self.__dict__.items() if k not in ("_tree", "mesh")}
+
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(unsigned distance, closest point on the surface) of each point, mm (libigl's AABB tree: exact)."""
         points = np.asarray(points, float).reshape(-1, 3)
         if len(points) == 0:
-            return np.zeros(0)
-        sq, _, _ = igl.point_mesh_squared_distance(points, np.asarray(self.vertices, float),
-                                                   np.asarray(self.faces, np.int64))
-        return np.sqrt(sq)
+            return np.zeros(0), np.zeros((0, 3))
+        tree, vertices, faces = self._tree
+        sq, _, nearest = tree.squared_distance(vertices, faces, points)
+        return np.sqrt(sq), np.asarray(nearest, float).reshape(-1, 3)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance in mm from each point to the surface (libigl's AABB tree: exact)."""
+        return self.closest(points)[0]
 
 
 @dataclass(frozen=True, eq=False)

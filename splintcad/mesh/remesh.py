@@ -70,7 +70,7 @@ def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
         vertices, faces, target = _isotropic_mended(coarse, patch, target, iterations, spacing_mm)
         # MeshLab reprojects onto its decimated working copy; put the nodes back
         # on the patch itself (moves of up to ~2 mm, mean ~0.2 mm).
-        vertices = igl.point_mesh_squared_distance(np.asarray(vertices, float), pv, pf)[2]
+        vertices = surface.closest(vertices)[1]
         return Lattice(vertices, faces, bar_radius_mm, surface), target
 
     target = spacing_mm
