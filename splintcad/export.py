@@ -287,12 +287,12 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
 
     edge_ids = TopTools_IndexedMapOfShape()
     TopExp.MapShapes_s(shape, TopAbs_EDGE, edge_ids)
-    edge_nodes: dict[int, np.ndarray] = {}  # edge index -> global vertex ids along it
+    edge_nodes: dict[int, list[int]] = {}  # edge index -> global vertex ids along it
     points: list[np.ndarray] = []
     triangles: list[np.ndarray] = []
     face_of: list[np.ndarray] = []
     n_global = 0
-    corners: list[np.ndarray] = []  # global ids at the ends of edge polygons (B-rep vertices)
+    corners: list[int] = []  # global ids at the ends of edge polygons (B-rep vertices)
     bare: list[tuple[int, object]] = []  # faces BRepMesh left without triangles
     for face_index, face in enumerate(subshapes(shape, TopAbs_FACE)):
         loc = TopLoc_Location()
@@ -308,39 +308,46 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         else:
             trsf = loc.Transformation()
             xyz = np.array([node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)], float)
-        local_to_global = np.full(len(xyz), -1, dtype=np.int64)
-        seam_nodes: list[np.ndarray] = []
+        # The edges' nodes are mapped in plain lists: a face has a few short polygons, too small for
+        # numpy calls to pay; the face's new vertices are taken from xyz in one step after.
+        l2g = [-1] * len(xyz)
+        new_nodes: list[int] = []  # local index of each new global vertex, in id order
+        seam_nodes: list[int] = []
         for edge in subshapes(face, TopAbs_EDGE):
             poly = BRep_Tool.PolygonOnTriangulation_s(edge, tri, loc)
             if poly is None:
                 raise StageError("an edge has no polygon on its face's triangulation")
-            local = np.array([poly.Node(i) for i in range(1, poly.NbNodes() + 1)]) - 1
+            pnode = poly.Node
+            local = [pnode(i) - 1 for i in range(1, poly.NbNodes() + 1)]
             key = edge_ids.FindIndex(edge)
             if BRep_Tool.Degenerated_s(edge):
-                ids = edge_nodes.setdefault(key, np.full(len(local), -1))
-                if ids[0] < 0:
-                    ids[:] = n_global
-                    points.append(xyz[local[:1]])
+                if key not in edge_nodes:
+                    edge_nodes[key] = [n_global]
+                    new_nodes.append(local[0])
                     n_global += 1
-                    edge_nodes[key] = ids
+                ids = edge_nodes[key][:1] * len(local)  # a pole: all its nodes one vertex
             elif key in edge_nodes and len(edge_nodes[key]) == len(local):
                 ids = edge_nodes[key]
             else:
-                known = local_to_global[local]  # a node may already be on another edge (a corner)
-                new = known < 0
-                known[new] = np.arange(n_global, n_global + new.sum())
-                points.append(xyz[local[new]])
-                n_global += int(new.sum())
-                ids = edge_nodes[key] = known
-            local_to_global[local] = ids
-            corners.append(ids[[0, -1]])
+                ids = [l2g[k] for k in local]  # a node may already be on another edge (a corner)
+                for i, g in enumerate(ids):
+                    if g < 0:
+                        ids[i] = n_global
+                        new_nodes.append(local[i])
+                        n_global += 1
+                edge_nodes[key] = ids
+            for k, g in zip(local, ids):
+                l2g[k] = g
+            corners += (ids[0], ids[-1])
             if BRep_Tool.IsClosed_s(edge, face):
-                seam_nodes.append(local)
+                seam_nodes += local
+        points.append(xyz[np.array(new_nodes, dtype=np.int64)])
+        local_to_global = np.array(l2g, dtype=np.int64)
         # A seam edge bounds its face twice; OCCT gives one of its two polygons
         # here, so the nodes of the other side are still unmapped: they sit at
         # the same points as the mapped side (to round-off), join them.
         if seam_nodes:
-            mapped = np.unique(np.concatenate(seam_nodes))
+            mapped = np.unique(np.array(seam_nodes, dtype=np.int64))
             loose = np.flatnonzero(local_to_global < 0)
             if len(loose) and len(mapped):
                 dist, nearest = cKDTree(xyz[mapped]).query(xyz[loose])
@@ -363,12 +370,12 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
             key = edge_ids.FindIndex(edge)
             if key not in edge_nodes:  # an edge no meshed face shares: its two ends
                 ends_xyz = np.array([BRep_Tool.Pnt_s(v).Coord() for v in _edge_ends(edge)])
-                edge_nodes[key] = np.arange(n_global, n_global + 2)
+                edge_nodes[key] = [n_global, n_global + 1]
                 points.append(ends_xyz)
                 n_global += 2
-                corners.append(edge_nodes[key])
+                corners += edge_nodes[key]
             ids = edge_nodes[key] if forward else edge_nodes[key][::-1]
-            loop.extend(ids[:-1].tolist())
+            loop.extend(ids[:-1])
         fills.append((face_index, face, np.array(loop, dtype=np.int64)))
     vertices = np.vstack(points) if points else np.zeros((0, 3))
     for face_index, face, loop in fills:
@@ -378,7 +385,7 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
     faces_out = np.vstack(triangles) if triangles else np.zeros((0, 3), dtype=np.int64)
     # Edges reached from different faces get their own ids, so one B-rep vertex
     # (where edges meet) can have several: join polygon ends at the same point.
-    ends = np.unique(np.concatenate(corners)) if corners else np.zeros(0, dtype=np.int64)
+    ends = np.unique(np.array(corners, dtype=np.int64))
     pairs = cKDTree(vertices[ends]).query_pairs(SEAM_JOIN_MM, output_type="ndarray")
     if len(pairs):
         graph = coo_matrix((np.ones(len(pairs)), (ends[pairs[:, 0]], ends[pairs[:, 1]])),
