@@ -67,8 +67,8 @@ def _finish(ax, points2d: np.ndarray, title: str, pad: float | None = None) -> N
     ax.tick_params(labelsize=7)
 
 
-#: Pixels across a preview view (along the limb axis); drawn smoothed to the axes' size.
-RASTER_WIDTH_PX = 900
+#: Pixels across a preview view (along the limb axis): a little more than the 540 px its axes get.
+RASTER_WIDTH_PX = 600
 
 
 def preview_png(skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "") -> bytes:
