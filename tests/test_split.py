@@ -324,3 +324,36 @@ def test_parts_survive_pickling(tube_splint):
         assert back.label == p.label and is_valid(back.wrapped)
         assert back.volume == pytest.approx(p.volume, rel=1e-9)
         assert len(back.faces()) == len(p.faces())
+
+
+def test_the_local_split_in_two_jobs_is_the_one_fuse(tube_splint, monkeypatch):
+    """The local faces fused in two groups of jobs, each in a forked process, give the parts one fuse
+    gives (their edges put back in place of the jobs' copies: closed, valid, the same volumes); the
+    same bytes whether the jobs run side by side or one after the other."""
+    from splintcad.brep.occ import from_binary, to_binary
+    from splintcad.brep.workers import WORKERS_ENV
+    from splintcad.parts.local_split import split_local
+
+    _, solid, s = tube_splint
+    shapes = [to_binary(x) for x in [solid.part.wrapped] + [h.part.wrapped for h in s.holders]
+              + [h.cutter.wrapped for h in s.holders]]
+    k = len(s.holders)
+
+    def fused(jobs):
+        # Fresh shapes each time: a split raises tolerances and adds curves on its input's edges.
+        lattice, *rest = (from_binary(x) for x in shapes)
+        return split_local(lattice, solid.bars, rest[:k], rest[k:], s.plane, s.params.split_gap_mm,
+                           face_volumes=solid.face_volumes, jobs=jobs)
+
+    one, two = fused(1), fused(2)
+    assert "jobs" in two.seconds and "jobs" not in one.seconds  # two jobs ran
+    for name in ("top", "bottom"):
+        a, b = getattr(one, name), getattr(two, name)
+        assert is_valid(b) and len(solids_of(b)) == 1
+        assert two.volumes[name] == pytest.approx(one.volumes[name], rel=1e-9)
+        assert volume_and_centre(b, VOLUME_REL_ERROR)[0] == pytest.approx(two.volumes[name], rel=1e-5)
+    assert two.unsplit_volume_mm3 == pytest.approx(one.unsplit_volume_mm3, rel=1e-9)
+    assert two.gap_volume_mm3 == pytest.approx(one.gap_volume_mm3, rel=1e-9)
+    monkeypatch.setenv(WORKERS_ENV, "1")
+    again = fused(2)
+    assert [to_binary(again.top), to_binary(again.bottom)] == [to_binary(two.top), to_binary(two.bottom)]

@@ -19,10 +19,18 @@ same way as a cluster's hub faces (:mod:`splintcad.brep.hub_cluster`):
   outside every cutter: the planar end face of a part;
 - and any piece inside the gap slab goes to the gap (removed material).
 
-The far faces and the kept pieces share their edges (the general fuse keeps an
-edge it does not split), so each side's faces close into shells without
-sewing; every edge must bound exactly two faces of a side. Each shell becomes
-a solid; per side the largest is the part and the others are crumbs.
+The local faces fall into groups that can be fused each on its own
+(:func:`split_groups`: the faces near a holder with it, faces whose shared edge a
+tool may split together); the groups are dealt into :data:`SPLIT_JOBS` general
+fuses that run side by side, each in a process forked for it, and a piece of a
+plane on its outer rim is never a cap (it surrounds the other jobs' sections).
+A job sends back its new faces as binary BRep and which of their edges and
+vertices are the local faces' own; here those are put back in place of their
+copies (with their curves on the new faces' surfaces), so the far faces and
+the kept pieces share their edges (a general fuse keeps an edge it does not
+split) and each side's faces close into shells without sewing; every edge must
+bound exactly two faces of a side. Each shell becomes a solid; per side the
+largest is the part and the others are crumbs.
 
 Checks (a failure raises :class:`LocalSplitError`, a ``StageError``, and the caller
 falls back to the whole-solid booleans of :mod:`splintcad.parts.split`): a
@@ -41,9 +49,10 @@ All lengths mm, volumes mm^3.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from OCP.BOPAlgo import BOPAlgo_Builder
@@ -56,17 +65,20 @@ from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepClass3d import BRepClass3d_SolidClassifier
 from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
+from OCP.BRepTools import BRepTools_ReShape
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt, gp_Pnt2d
 from OCP.IntTools import IntTools_Context
-from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_IN, TopAbs_ON, TopAbs_OUT
+from OCP.TopAbs import (TopAbs_EDGE, TopAbs_FACE, TopAbs_FORWARD, TopAbs_IN, TopAbs_ON, TopAbs_OUT, TopAbs_REVERSED,
+                        TopAbs_VERTEX)
 from OCP.TopExp import TopExp
-from OCP.TopoDS import TopoDS, TopoDS_Shape, TopoDS_Shell
+from OCP.TopoDS import TopoDS, TopoDS_Iterator, TopoDS_Shape, TopoDS_Shell
 from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape, TopTools_ListOfShape
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..brep.bars import BarSet, bar_trims
-from ..brep.occ import compound, subshapes
+from ..brep.occ import compound, from_binary, subshapes, to_binary
+from ..brep.workers import default_workers, fork_pool
 from ..errors import StageError
 
 #: Faces whose bounding box comes this close (mm) to a holder, a cutter or the gap slab are local.
@@ -264,11 +276,12 @@ def _components(faces: list, holder_boxes: np.ndarray | None = None) -> list[lis
     return [groups[g] for g in sorted(groups)]
 
 
-def _holders_at(holder_boxes: np.ndarray | None, points: np.ndarray) -> list[int]:
-    """The holders whose boxes (grown by 1 mm) hold any of the points."""
+def _holders_at(holder_boxes: np.ndarray | None, points: np.ndarray, ids: Sequence[int] | None = None) -> list[int]:
+    """The holders whose boxes (grown by 1 mm) hold any of the points (their ``ids``, default 0, 1, ...)."""
     if holder_boxes is None:
         return []
-    return [k for k, box in enumerate(holder_boxes)
+    ids = list(range(len(holder_boxes))) if ids is None else list(ids)
+    return [ids[k] for k, box in enumerate(holder_boxes)
             if np.all((points >= box[:3] - 1.0) & (points <= box[3:] + 1.0), axis=1).any()]
 
 
@@ -284,73 +297,161 @@ def _solid(faces: list) -> TopoDS_Shape:
     return BRepBuilderAPI_MakeSolid(shell).Solid()
 
 
-def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Shape],
-                cutters: Sequence[TopoDS_Shape | None], plane, gap_mm: float,
-                max_fragment_fraction: float = 0.01, face_volumes: np.ndarray | None = None) -> LocalSplit:
-    """``lattice`` (a solid of ``bars``) united with ``holders``, each holder's cutter (or None) cut out
-    again, and split into top (+normal side of ``plane``) and bottom with a slab ``gap_mm`` thick removed.
+def _slab_hit(boxes: np.ndarray, p0: np.ndarray, n: np.ndarray, half: float) -> np.ndarray:
+    """(k,) which boxes ((k, 6), mm) reach into the gap slab |(x - p0) . n| <= half (within the tolerance)."""
+    c, e = 0.5 * (boxes[:, :3] + boxes[:, 3:]), 0.5 * (boxes[:, 3:] - boxes[:, :3])
+    hc, hr = (c - p0) @ n, e @ np.abs(n)
+    return (hc - hr < half + BOX_TOLERANCE_MM) & (hc + hr > -half - BOX_TOLERANCE_MM)
 
-    Each side keeps its largest solid; smaller ones (crumbs, below ``max_fragment_fraction`` of it)
-    are dropped and reported. ``face_volumes`` (mm^3, optional): what each face of ``lattice`` (in
-    ``subshapes(lattice, TopAbs_FACE)`` order) adds to its volume, as the B-rep builder measured it.
-    Raises :class:`LocalSplitError` (a :class:`StageError`) when a check fails (see the module).
+
+def _touch(boxes: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """(k,) which boxes ((k, 6)) touch ``box`` (6,) within the tolerance."""
+    return np.all((boxes[:, :3] <= box[3:] + BOX_TOLERANCE_MM) & (boxes[:, 3:] >= box[:3] - BOX_TOLERANCE_MM), axis=1)
+
+
+def split_groups(local_faces: Sequence[TopoDS_Shape], tool_boxes: Sequence[np.ndarray], p0: np.ndarray,
+                 n: np.ndarray, half: float) -> list[tuple[list[int], list[int]]]:
+    """The local faces and the holders in groups that a general fuse can split each on its own:
+    ``[(face indices, holder indices), ...]``, ordered by their first face.
+
+    A face near a holder (``tool_boxes[k]``: the boxes, (m, 6) mm, of holder k and its cutter)
+    goes with it; two faces go together when the edge they share may be split (its box reaches
+    into the gap slab or a holder's), so that both split it at the same vertices; holders whose
+    boxes touch go together. Then no tool of one group reaches a face of another, and every cap
+    (a region of a split plane inside the lattice) is bounded by one group's faces."""
+    m, h = len(local_faces), len(tool_boxes)
+    parent = list(range(m + h))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    def union(i: int, j: int) -> None:
+        a, b = find(i), find(j)
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+
+    lb = face_boxes(local_faces)
+    for k, boxes in enumerate(tool_boxes):
+        for box in boxes:
+            for j in np.nonzero(_touch(lb, box))[0].tolist():
+                union(j, m + k)
+        for k2 in range(k):
+            if any(_touch(tool_boxes[k2], box).any() for box in boxes):
+                union(m + k2, m + k)
+    uses, index = TopTools_IndexedDataMapOfShapeListOfShape(), TopTools_IndexedMapOfShape()
+    TopExp.MapShapesAndAncestors_s(compound(local_faces), TopAbs_EDGE, TopAbs_FACE, uses)
+    for f in local_faces:
+        index.Add(f)
+    pairs, edges = [], []
+    for i in range(1, uses.Extent() + 1):
+        around = uses.FindFromIndex(i)
+        if around.Extent() == 2:
+            pairs.append((index.FindIndex(around.First()) - 1, index.FindIndex(around.Last()) - 1))
+            edges.append(uses.FindKey(i))
+    if edges:
+        eb = face_boxes(edges)
+        split = _slab_hit(eb, p0, n, half)
+        for boxes in tool_boxes:
+            for box in boxes:
+                split |= _touch(eb, box)
+        for (a, b), s in zip(pairs, split.tolist()):
+            if s:
+                union(a, b)
+    groups: dict[int, tuple[list[int], list[int]]] = {}
+    for i in range(m + h):
+        g = groups.setdefault(find(i), ([], []))
+        (g[0] if i < m else g[1]).append(i if i < m else i - m)
+    return [g for _, g in sorted(groups.items())]
+
+
+#: The local split's groups are fused in this many jobs (each in a process of its own), whatever the
+#: number of worker processes: the same input gives the same parts on any machine.
+SPLIT_JOBS = 2
+
+
+def _jobs(groups: list[tuple[list[int], list[int]]], tool_faces: Sequence[int], count: int) -> list[tuple[list, list]]:
+    """The groups dealt into ``count`` jobs of about equal work (a lattice face counts 1, a holder's
+    face 0.3), largest first: ``[(face indices, holder indices), ...]``, each sorted."""
+    cost = [len(f) + 0.3 * sum(tool_faces[k] for k in hs) for f, hs in groups]
+    jobs: list[tuple[list, list]] = [([], []) for _ in range(min(count, len(groups)))]
+    load = [0.0] * len(jobs)
+    for g in sorted(range(len(groups)), key=lambda g: (-cost[g], g)):
+        j = int(np.argmin(load))
+        load[j] += cost[g]
+        jobs[j][0].extend(groups[g][0])
+        jobs[j][1].extend(groups[g][1])
+    return [(sorted(f), sorted(hs)) for f, hs in jobs]
+
+
+@dataclass(eq=False)
+class _Kept:
+    """What one general fuse keeps of its faces (see :func:`_fuse_keep`).
+
+    pieces: the new faces it keeps (split lattice faces, holder and cutter pieces), oriented for the union.
+    side, from_lattice, volume: per piece, +1 top / -1 bottom / 0 gap; from a lattice face; mm^3.
+    caps, cap_volumes: per plane (0: +half, 1: -half), the caps (outward) and their volumes.
+    whole: (local face index, side) of the lattice faces it keeps unsplit (as they are).
+    dropped_mm3: the volume the lattice faces (and pieces) it drops added to the lattice's.
+    fused: the holders with a piece inside the lattice.
+    seconds: wall time per step.
     """
-    if gap_mm <= 0:
-        raise LocalSplitError("local split: needs a gap > 0 (two planes)")
+
+    pieces: list
+    side: np.ndarray
+    from_lattice: np.ndarray
+    volume: np.ndarray
+    caps: list
+    cap_volumes: list
+    whole: list
+    dropped_mm3: float
+    fused: set
+    seconds: dict
+
+
+def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], holder_ids: Sequence[int],
+               holders: Sequence[TopoDS_Shape], cutters: Sequence[TopoDS_Shape | None], bars: BarSet,
+               p0: np.ndarray, n: np.ndarray, half: float, size: float,
+               known_volumes: np.ndarray | None, threads: bool = True) -> _Kept:
+    """One general fuse of the local faces ``face_ids`` with the holders ``holder_ids`` (their cutters)
+    and the two planes (squares ``2 size`` wide), and which of its pieces the union keeps, with their
+    volumes. ``known_volumes`` (per local face, mm^3, NaN unknown) serve the faces left whole.
+    ``threads``: OCCT's own threads (not in a forked process: its thread pool stays behind)."""
     times: dict[str, float] = {}
-    t = time.perf_counter()
-    n, p0, half = np.asarray(plane.normal, float), np.asarray(plane.point, float), 0.5 * gap_mm
-    faces = subshapes(lattice, TopAbs_FACE)
-    fb = face_boxes(faces)
-    centre, extent = 0.5 * (fb[:, :3] + fb[:, 3:]), 0.5 * (fb[:, 3:] - fb[:, :3])
-    hc, hr = (centre - p0) @ n, extent @ np.abs(n)
-    local = (hc - hr < half + BOX_TOLERANCE_MM) & (hc + hr > -half - BOX_TOLERANCE_MM)
-    holder_solids = [_Solid(h) for h in holders]
-    holder_boxes = np.array([s.box for s in holder_solids]).reshape(-1, 6)
-    cutter_solids = [None if c is None else _Solid(c) for c in cutters]
-    for s in holder_solids + [c for c in cutter_solids if c is not None]:
-        lo, hi = s.box[:3] - BOX_TOLERANCE_MM, s.box[3:] + BOX_TOLERANCE_MM
-        local |= np.all((fb[:, :3] <= hi) & (fb[:, 3:] >= lo), axis=1)
-    local_idx = np.nonzero(local)[0]
-    local_faces = [faces[i] for i in local_idx.tolist()]
-    far = ~local
-    far_top = far & (hc > 0)
-    far_bottom = far & (hc < 0)
-    size = float(np.abs(fb[local] - np.r_[p0, p0]).max()) + 10.0 if local.any() else 10.0
+    t, cpu = time.perf_counter(), time.process_time()
+    mine = [local_faces[j] for j in face_ids]
+    lb = face_boxes(mine) if mine else np.zeros((0, 6))
+    holder_solids = {k: _Solid(holders[k]) for k in holder_ids}
+    cutter_solids = {k: _Solid(cutters[k]) for k in holder_ids if cutters[k] is not None}
+    holder_boxes = np.array([holder_solids[k].box for k in holder_ids]).reshape(-1, 6)
     planes = []
     for off in (half, -half):
         q = p0 + off * n
         planes.append(BRepBuilderAPI_MakeFace(gp_Pln(gp_Pnt(*q.tolist()), gp_Dir(*n.tolist())),
                                               -size, size, -size, size).Face())
 
-    # Of a holder's faces only those near a local lattice face or the slab can be split.
-    lb = fb[local]
-
     def near(shape, whole: bool) -> tuple[list, list[bool]]:
+        # Of a holder's faces only those near a local lattice face or the slab can be split.
         sf = subshapes(shape, TopAbs_FACE)
         if whole:
             return sf, [True] * len(sf)
         boxes = face_boxes(sf)
-        c, e = 0.5 * (boxes[:, :3] + boxes[:, 3:]), 0.5 * (boxes[:, 3:] - boxes[:, :3])
-        sc, sr = (c - p0) @ n, e @ np.abs(n)
-        slab = (sc - sr < half + BOX_TOLERANCE_MM) & (sc + sr > -half - BOX_TOLERANCE_MM)
         touch = np.all((boxes[:, None, :3] <= lb[None, :, 3:] + BOX_TOLERANCE_MM)
                        & (boxes[:, None, 3:] >= lb[None, :, :3] - BOX_TOLERANCE_MM), axis=2).any(axis=1)
-        return sf, (slab | touch).tolist()
+        return sf, (_slab_hit(boxes, p0, n, half) | touch).tolist()
 
     # A holder with a cutter goes in whole, with it: the cutter splits its faces (a shared hole wall).
-    tool_faces = [("holder", k, near(h, c is not None)) for k, (h, c) in enumerate(zip(holders, cutters))] + \
-                 [("cutter", k, near(c, True)) for k, c in enumerate(cutters) if c is not None]
-    times["select"] = time.perf_counter() - t
-
-    t = time.perf_counter()
+    tool_faces = [("holder", k, near(holders[k], cutters[k] is not None)) for k in holder_ids] + \
+                 [("cutter", k, near(cutters[k], True)) for k in holder_ids if cutters[k] is not None]
     op = BOPAlgo_Builder()
-    op.AddArgument(compound(local_faces))
+    op.AddArgument(compound(mine))
     for _, _, (sf, split) in tool_faces:
         op.AddArgument(compound([f for f, s in zip(sf, split) if s]))
     for f in planes:
         op.AddArgument(f)
-    op.SetRunParallel(True)
+    op.SetRunParallel(threads)
     op.SetUseOBB(True)
     op.Perform()
     if op.HasErrors():
@@ -361,7 +462,6 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     # Every split piece once, with where it came from: ("lattice", -1), ("holder", k), ("cutter", k), ("cap", k).
     pieces = TopTools_IndexedMapOfShape()
     origin: dict[int, set] = {}
-
     whole: dict[int, int] = {}  # piece index -> the local lattice face it is, unsplit
 
     def add(face, tag, split=True):
@@ -371,10 +471,10 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
             origin.setdefault(i, set()).add(tag)
         return i if len(images) == 1 and images[0] is face else None
 
-    for j, f in enumerate(local_faces):
+    for j, f in zip(face_ids, mine):
         i = add(f, ("lattice", -1))
         if i is not None:
-            whole[i - 1] = int(local_idx[j])
+            whole[i - 1] = j
     for kind, k, (sf, split) in tool_faces:
         for f, s in zip(sf, split):
             add(f, (kind, k), s)
@@ -390,107 +490,339 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     # the deepest state over them (ON beats IN beats OUT).
     in_holder, in_cutter = np.zeros(count, np.int8), np.zeros(count, np.int8)
     for kind, solids, states in (("holder", holder_solids, in_holder), ("cutter", cutter_solids, in_cutter)):
-        for k, s in enumerate(solids):
-            if s is None:
-                continue
+        for k, sol in solids.items():
             others = np.array([(kind, k) not in tg for tg in tags])
-            states[others] = np.maximum(states[others], s.state(pts[others]))
+            states[others] = np.maximum(states[others], sol.state(pts[others]))
     kinds = [{k for k, _ in tg} for tg in tags]
     # A lattice, holder or cutter piece's point is tested against the lattice; it may not lie on its boundary.
     on_lattice = (np.abs(depth) < CLASSIFY_TOLERANCE_MM) & np.array(["lattice" not in k for k in kinds])
     if on_lattice.any():
         raise LocalSplitError("local split: a split face lies on the lattice's boundary",
-                              _holders_at(holder_boxes, pts[on_lattice]))
+                              _holders_at(holder_boxes, pts[on_lattice], holder_ids))
     times["classify"] = time.perf_counter() - t
 
     t = time.perf_counter()
     inside_lattice = depth > 0
-    boundary = []  # (face oriented for the union, side: +1 top, -1 bottom, 0 gap, from the lattice?)
-    caps: dict[int, list] = {0: [], 1: []}
-    kept = [False] * count
-    boundary_part: list[int] = []  # the piece index of each boundary entry
+    # The pieces of a plane on its outer rim lie around every section: outside the lattice (their
+    # inner points may fall in a bar of another job's faces, which this fuse did not cut out).
+    rim = TopTools_IndexedMapOfShape()
+    for f in planes:
+        for e in subshapes(f, TopAbs_EDGE):
+            rest = TopTools_ListOfShape()
+            rest.Assign(op.Modified(e))
+            if not rest.Extent():
+                rim.Add(e)
+            while rest.Extent():
+                rim.Add(rest.First())
+                rest.RemoveFirst()
+    outer = {i for i, kind in enumerate(kinds)
+             if "cap" in kind and any(rim.Contains(e) for e in subshapes(parts[i], TopAbs_EDGE))}
+    new, sides, lat, whole_kept, caps = [], [], [], [], {0: [], 1: []}
+    dropped_faces, dropped_known = [], 0.0
+    fused = set()
     for i, (face, kind) in enumerate(zip(parts, kinds)):
         if "cap" in kind:
             if len(kind) > 1 or in_holder[i] == ON or in_cutter[i] == ON:
                 raise LocalSplitError("local split: a face lies in a split plane",
-                                      _holders_at(holder_boxes, pts[i:i + 1]))
+                                      _holders_at(holder_boxes, pts[i:i + 1], holder_ids))
             k = next(iter(tags[i]))[1]
-            if (inside_lattice[i] or in_holder[i] == IN) and in_cutter[i] == OUT:
+            if i not in outer and (inside_lattice[i] or in_holder[i] == IN) and in_cutter[i] == OUT:
                 caps[k].append(_reversed(face) if k == 0 else face)  # outward: towards the gap
             continue
+        if "holder" in kind and inside_lattice[i]:
+            fused.update(k for kd, k in tags[i] if kd == "holder")
         if "holder" in kind and ("cutter" in kind or in_cutter[i] == ON):
             # A hole wall (shared with the cutter): bounds the hole wherever it is.
             keep, oriented = True, face
         elif "holder" in kind:
             keep, oriented = not inside_lattice[i] and in_cutter[i] == OUT and in_holder[i] == OUT, face
             if in_holder[i] == ON:
-                raise LocalSplitError("local split: two holders touch", _holders_at(holder_boxes, pts[i:i + 1]))
+                raise LocalSplitError("local split: two holders touch",
+                                      _holders_at(holder_boxes, pts[i:i + 1], holder_ids))
         elif "cutter" in kind:
             # Inside the lattice: a bar through a hole; on a holder: the holder's own hole wall.
             keep, oriented = (inside_lattice[i] or in_holder[i] == IN) and in_cutter[i] == OUT, _reversed(face)
         else:  # the lattice
             if in_holder[i] == ON or in_cutter[i] == ON:
                 raise LocalSplitError("local split: a lattice face touches a holder without crossing it",
-                                      _holders_at(holder_boxes, pts[i:i + 1]))
+                                      _holders_at(holder_boxes, pts[i:i + 1], holder_ids))
             keep, oriented = in_holder[i] == OUT and in_cutter[i] == OUT, face
-        kept[i] = keep
-        if keep:
-            side = 0 if abs(h[i]) < half else (1 if h[i] > 0 else -1)
-            boundary.append((oriented, side, "lattice" in kind))
-            boundary_part.append(i)
-    unfused = tuple(k for k in range(len(holders))
-                    if not any(inside_lattice[i] for i, tg in enumerate(tags) if ("holder", k) in tg))
+        side = 0 if abs(h[i]) < half else (1 if h[i] > 0 else -1)
+        known = i in whole and known_volumes is not None and not np.isnan(known_volumes[whole[i]])
+        if keep and i in whole:
+            whole_kept.append((whole[i], side))
+        elif keep:
+            new.append(oriented)
+            sides.append(side)
+            lat.append("lattice" in kind)
+        elif "lattice" in kind:
+            if known:
+                dropped_known += float(known_volumes[whole[i]])
+            else:
+                dropped_faces.append(face)
     times["keep"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    sides = np.array([s for _, s, _ in boundary], int)
-    groups, side_lists = {}, {}
+    volume = _face_volumes(new, PIECE_REL_ERROR)
+    cap_volumes = [_face_volumes(caps[k], PIECE_REL_ERROR) for k in (0, 1)]
+    dropped = dropped_known + float(_face_volumes(dropped_faces, PIECE_REL_ERROR).sum())
+    times["piece_volumes"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if not BRepCheck_Analyzer(compound(new + caps[0] + caps[1]), True, threads).IsValid():
+        raise LocalSplitError("local split: BRepCheck finds a split face invalid")
+    times["check"] = time.perf_counter() - t
+    times["job_cpu"] = time.process_time() - cpu
+    return _Kept(new, np.array(sides, int), np.array(lat, bool), volume, [caps[0], caps[1]], cap_volumes,
+                 whole_kept, dropped, fused, times)
+
+
+
+
+# --------------------------------------------------------------------------- the jobs in processes
+
+_JOB: dict | None = None  # what the forked job processes of the running split read (see _run_jobs)
+
+
+def _job_out(kept: _Kept, edges: TopTools_IndexedMapOfShape, vertices: TopTools_IndexedMapOfShape) -> tuple:
+    """A job's result for the parent: its new faces as one binary BRep and, for each of their edges and
+    vertices that is one of the local faces' own (``edges``, ``vertices``), which one (1-based; with
+    the orientation it has, and the tolerance the fuse left it), so the parent puts its own back."""
+    faces = kept.pieces + kept.caps[0] + kept.caps[1]
+    comp = compound(faces)
+    links = []
+    for kind, known in ((TopAbs_EDGE, edges), (TopAbs_VERTEX, vertices)):
+        here = TopTools_IndexedMapOfShape()
+        TopExp.MapShapes_s(comp, kind, here)
+        rows = []
+        for i in range(1, here.Extent() + 1):
+            sub = here.FindKey(i)
+            j = known.FindIndex(sub)
+            # A pole's degenerate edge bounds one face only: its copy stays (on its own vertex).
+            if j and not (kind == TopAbs_EDGE and BRep_Tool.Degenerated_s(TopoDS.Edge_s(sub))):
+                tol = BRep_Tool.Tolerance_s(TopoDS.Edge_s(sub) if kind == TopAbs_EDGE else TopoDS.Vertex_s(sub))
+                rows.append((i, j, sub.Orientation() == known.FindKey(j).Orientation(), tol))
+        links.append(rows)
+    meta = replace(kept, pieces=len(kept.pieces), caps=[len(kept.caps[0]), len(kept.caps[1])])
+    return to_binary(comp), links, meta
+
+
+def _split_job(k: int) -> tuple:
+    """Job ``k`` of the running split (in a forked process): ``("ok", ...)`` or ``("error", problem, holders)``."""
+    job = _JOB
+    face_ids, holder_ids = job["jobs"][k]
+    try:
+        kept = _fuse_keep(job["local_faces"], face_ids, holder_ids, job["holders"], job["cutters"], job["bars"],
+                          job["p0"], job["n"], job["half"], job["size"], job["known"], threads=False)
+    except LocalSplitError as exc:
+        return ("error", exc.problem, exc.holders)
+    return ("ok",) + _job_out(kept, job["edges"], job["vertices"])
+
+
+def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape, vertices: TopTools_IndexedMapOfShape) -> _Kept:
+    """The parent's :class:`_Kept` of a job's result: its faces read back, with this process's own edges
+    and vertices of the local faces in place of their copies (their tolerances raised to the job's)."""
+    if out[0] == "error":
+        raise LocalSplitError(out[1], out[2])
+    _, data, links, meta = out
+    comp = from_binary(data)
+    reshape, builder = BRepTools_ReShape(), BRep_Builder()
+    copies = TopTools_IndexedMapOfShape()  # the copies of own edges, and the own edge of each
+    owners = []
+    for (kind, known), rows in zip(((TopAbs_EDGE, edges), (TopAbs_VERTEX, vertices)), links):
+        here = TopTools_IndexedMapOfShape()
+        TopExp.MapShapes_s(comp, kind, here)
+        for i, j, same, tol in rows:
+            own, copy = known.FindKey(j), here.FindKey(i)
+            reshape.Replace(copy, own if same else own.Reversed())
+            if kind == TopAbs_EDGE:
+                edge = TopoDS.Edge_s(own)
+                copies.Add(copy)
+                owners.append(edge)
+                if tol > BRep_Tool.Tolerance_s(edge):
+                    builder.UpdateEdge(edge, tol)
+            else:
+                vertex = TopoDS.Vertex_s(own)
+                if tol > BRep_Tool.Tolerance_s(vertex):
+                    builder.UpdateVertex(vertex, tol)
+    # An own edge needs its curve on each new face's surface (a copy read back: another handle).
+    for face in _children(comp):
+        face = TopoDS.Face_s(face)
+        for e in subshapes(face, TopAbs_EDGE):
+            k = copies.FindIndex(e)
+            if not k:
+                continue
+            edge, own = TopoDS.Edge_s(e), owners[k - 1]
+            tol = BRep_Tool.Tolerance_s(own)
+            if BRep_Tool.IsClosed_s(edge, face):
+                c1 = BRep_Tool.CurveOnSurface_s(TopoDS.Edge_s(edge.Oriented(TopAbs_FORWARD)), face, 0.0, 0.0)
+                c2 = BRep_Tool.CurveOnSurface_s(TopoDS.Edge_s(edge.Oriented(TopAbs_REVERSED)), face, 0.0, 0.0)
+                builder.UpdateEdge(TopoDS.Edge_s(own.Oriented(TopAbs_FORWARD)), c1, c2, face, tol)
+            else:
+                curve = BRep_Tool.CurveOnSurface_s(edge, face, 0.0, 0.0)
+                if curve is not None:
+                    builder.UpdateEdge(own, curve, face, tol)
+    copied = _children(comp)
+    faces = [TopoDS.Face_s(f) for f in _children(reshape.Apply(comp))]
+    # The job checked its faces; those given own edges or vertices are new shapes: checked again.
+    changed = [f for f, c in zip(faces, copied) if not f.IsSame(c)]
+    if changed and not BRepCheck_Analyzer(compound(changed), True, False).IsValid():
+        raise LocalSplitError("local split: BRepCheck finds a split face invalid with its edges put back")
+    a, b = meta.pieces, meta.pieces + meta.caps[0]
+    return replace(meta, pieces=faces[:a], caps=[faces[a:b], faces[b:]])
+
+
+def _children(shape: TopoDS_Shape) -> list:
+    out, it = [], TopoDS_Iterator(shape)
+    while it.More():
+        out.append(it.Value())
+        it.Next()
+    return out
+
+
+def _run_jobs(count: int) -> list[tuple]:
+    """:func:`_split_job` 0 .. count-1, each in a process forked for it alone (so no job sees what
+    another's fuse did to the shapes), at most ``default_workers()`` at a time; results in order."""
+    workers = max(1, default_workers())
+    results: list = [None] * count
+    pending, running = list(range(count)), []
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                k = pending.pop(0)
+                pool = fork_pool(1)
+                running.append((k, pool, pool.submit(_split_job, k)))
+            k, pool, future = running.pop(0)
+            results[k] = future.result()
+            pool.shutdown()
+    finally:
+        for _, pool, _ in running:
+            pool.shutdown()
+    return results
+
+
+def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Shape],
+                cutters: Sequence[TopoDS_Shape | None], plane, gap_mm: float,
+                max_fragment_fraction: float = 0.01, face_volumes: np.ndarray | None = None,
+                jobs: int | None = None) -> LocalSplit:
+    """``lattice`` (a solid of ``bars``) united with ``holders``, each holder's cutter (or None) cut out
+    again, and split into top (+normal side of ``plane``) and bottom with a slab ``gap_mm`` thick removed.
+
+    Each side keeps its largest solid; smaller ones (crumbs, below ``max_fragment_fraction`` of it)
+    are dropped and reported. ``face_volumes`` (mm^3, optional): what each face of ``lattice`` (in
+    ``subshapes(lattice, TopAbs_FACE)`` order) adds to its volume, as the B-rep builder measured it.
+    The local faces are fused in :func:`split_groups`, dealt into ``jobs`` (default
+    :data:`SPLIT_JOBS`) general fuses run side by side in forked processes; with one group, or
+    ``jobs=1``, or where processes cannot be forked, in one fuse here.
+    Raises :class:`LocalSplitError` (a :class:`StageError`) when a check fails (see the module).
+    """
+    global _JOB
+    if gap_mm <= 0:
+        raise LocalSplitError("local split: needs a gap > 0 (two planes)")
+    times: dict[str, float] = {}
+    t = time.perf_counter()
+    n, p0, half = np.asarray(plane.normal, float), np.asarray(plane.point, float), 0.5 * gap_mm
+    faces = subshapes(lattice, TopAbs_FACE)
+    fb = face_boxes(faces)
+    hc = (0.5 * (fb[:, :3] + fb[:, 3:]) - p0) @ n
+    local = _slab_hit(fb, p0, n, half)
+    holder_boxes = face_boxes(list(holders)).reshape(-1, 6)
+    tool_boxes = [np.array([holder_boxes[k]] + ([] if c is None else [face_boxes([c])[0]]))
+                  for k, c in enumerate(cutters)]
+    for boxes in tool_boxes:
+        for box in boxes:
+            local |= _touch(fb, box)
+    local_idx = np.nonzero(local)[0]
+    local_faces = [faces[i] for i in local_idx.tolist()]
+    far = ~local
+    far_top = far & (hc > 0)
+    far_bottom = far & (hc < 0)
+    corners = np.concatenate([fb[local][:, :3], fb[local][:, 3:]]) if local.any() else p0[None]
+    size = float(np.linalg.norm(corners - p0, axis=1).max()) + 10.0
+    known = None
+    if face_volumes is not None and len(face_volumes) == len(faces):
+        known = np.asarray(face_volumes, float)[local_idx]
+    groups = split_groups(local_faces, tool_boxes, p0, n, half)
+    count = SPLIT_JOBS if jobs is None else jobs
+    forkable = "fork" in multiprocessing.get_all_start_methods()
+    plan = _jobs(groups, [len(subshapes(h, TopAbs_FACE)) for h in holders], count if forkable else 1)
+    times["select"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    if len(plan) == 1:
+        kept = [_fuse_keep(local_faces, plan[0][0], plan[0][1], holders, cutters, bars, p0, n, half, size, known)]
+    else:
+        edges, vertices = TopTools_IndexedMapOfShape(), TopTools_IndexedMapOfShape()
+        comp = compound(local_faces)
+        TopExp.MapShapes_s(comp, TopAbs_EDGE, edges)
+        TopExp.MapShapes_s(comp, TopAbs_VERTEX, vertices)
+        _JOB = {"jobs": plan, "local_faces": local_faces, "holders": list(holders), "cutters": list(cutters),
+                "bars": bars, "p0": p0, "n": n, "half": half, "size": size, "known": known,
+                "edges": edges, "vertices": vertices}
+        try:
+            outs = _run_jobs(len(plan))
+        finally:
+            _JOB = None
+        times["jobs"] = time.perf_counter() - t
+        t = time.perf_counter()
+        kept = [_job_in(out, edges, vertices) for out in outs]
+        times["merge"] = time.perf_counter() - t
+    for k in kept:
+        for name, v in k.seconds.items():
+            times[name] = max(times.get(name, 0.0), v)  # the longest job's (they run side by side)
+    fused = set().union(*(k.fused for k in kept))
+    unfused = tuple(k for k in range(len(holders)) if k not in fused)
+
+    t = time.perf_counter()
+    # The boundary: (face, side, from the lattice, volume), the unsplit local faces with what the builder measured.
+    boundary = []
+    for k in kept:
+        boundary += list(zip(k.pieces, k.side.tolist(), k.from_lattice.tolist(), k.volume.tolist()))
+    whole = [(j, side) for k in kept for j, side in k.whole]
+    if whole:
+        idx = [j for j, _ in whole]
+        vols = known[idx] if known is not None else np.full(len(idx), np.nan)
+        missing = np.isnan(vols)
+        if missing.any():
+            vols = vols.copy()
+            vols[missing] = _face_volumes([local_faces[j] for j in np.array(idx)[missing].tolist()], FAR_REL_ERROR)
+        boundary += [(local_faces[j], side, True, float(v)) for (j, side), v in zip(whole, vols.tolist())]
+    caps = {c: [f for k in kept for f in k.caps[c]] for c in (0, 1)}
+    cap_vol = {c: np.concatenate([k.cap_volumes[c] for k in kept]) for c in (0, 1)}
+    sides = np.array([s for _, s, _, _ in boundary], int)
+    piece_vol = np.array([v for _, _, _, v in boundary], float)
+    groups_of, side_lists = {}, {}
     for name, sign, far_mask, cap in (("top", 1, far_top, 0), ("bottom", -1, far_bottom, 1)):
         far_idx = np.nonzero(far_mask)[0].tolist()
         mine = [k for k, s in enumerate(sides.tolist()) if s == sign]
         side_lists[name] = (far_idx, mine, cap)
-        groups[name] = _components([faces[i] for i in far_idx] + [boundary[k][0] for k in mine] + caps[cap],
-                                   holder_boxes)
-    new = compound([f for f, _, _ in boundary] + caps[0] + caps[1])
-    if not BRepCheck_Analyzer(new, True, True).IsValid():
-        raise LocalSplitError("local split: BRepCheck finds a split face invalid")
+        groups_of[name] = _components([faces[i] for i in far_idx] + [boundary[k][0] for k in mine] + caps[cap],
+                                      holder_boxes)
     times["assemble"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    # A local lattice face the fuse left whole adds what the B-rep builder measured; the rest is integrated.
-    piece_vol = np.zeros(len(boundary))
-    known = np.array([boundary_part[k] in whole and face_volumes is not None for k in range(len(boundary))], bool)
-    if known.any():
-        piece_vol[known] = np.asarray(face_volumes, float)[[whole[boundary_part[k]] for k in np.nonzero(known)[0]]]
-    piece_vol[~known] = _face_volumes([boundary[k][0] for k in np.nonzero(~known)[0].tolist()], PIECE_REL_ERROR)
-    cap_vol = {k: _face_volumes(v, PIECE_REL_ERROR) for k, v in caps.items()}
     if face_volumes is not None and len(face_volumes) == len(faces):
         lattice_vol = np.asarray(face_volumes, float)
     else:
-        lattice_vol = np.zeros(len(faces))
-        lattice_vol[far] = _face_volumes([faces[i] for i in np.nonzero(far)[0].tolist()], FAR_REL_ERROR)
-        lattice_vol[local] = _face_volumes(local_faces, FAR_REL_ERROR)
+        lattice_vol = _face_volumes(faces, FAR_REL_ERROR)
     far_vol = np.where(far, lattice_vol, 0.0)
-    dropped_lattice = [f for f, kind, keep in zip(parts, kinds, kept) if kind == {"lattice"} and not keep]
-    kept_lattice = np.array([is_lattice for _, _, is_lattice in boundary], bool)
+    from_lattice = np.array([lat for _, _, lat, _ in boundary], bool)
     # The union without the gap: the lattice's volume, less its local pieces inside holders and
     # cutters, plus the holders' and cutters' pieces on the union's boundary. Its difference from
     # top + bottom + gap + crumbs is that of the local faces from their pieces.
-    unsplit = float(lattice_vol.sum() - _face_volumes(dropped_lattice, PIECE_REL_ERROR).sum()
-                    + piece_vol[~kept_lattice].sum())
+    unsplit = float(lattice_vol.sum() - sum(k.dropped_mm3 for k in kept) + piece_vol[~from_lattice].sum())
     gap = float(piece_vol[sides == 0].sum() - cap_vol[0].sum() - cap_vol[1].sum())
     out, volumes, dropped, near = {}, {}, {}, {}
     for name, (far_idx, mine, cap) in side_lists.items():
         side_faces = [faces[i] for i in far_idx] + [boundary[k][0] for k in mine] + caps[cap]
         side_vols = np.concatenate([far_vol[far_idx], piece_vol[mine], cap_vol[cap]])
         index = {id(f): v for f, v in zip(side_faces, side_vols)}
-        solids = sorted(((g, float(sum(index[id(f)] for f in g))) for g in groups[name]), key=lambda s: -s[1])
+        solids = sorted(((g, float(sum(index[id(f)] for f in g))) for g in groups_of[name]), key=lambda s: -s[1])
         main, rest = solids[0], [v for _, v in solids[1:]]
         if main[1] <= 0:
             raise LocalSplitError(f"local split: {name} has no volume")
         if rest and max(rest) > max_fragment_fraction * main[1]:
             raise LocalSplitError(f"the split leaves {name} in {len(solids)} pieces; the second is {max(rest):.1f} mm3 "
-                             f"({100 * max(rest) / main[1]:.1f} % of the main one), too large to drop")
+                                  f"({100 * max(rest) / main[1]:.1f} % of the main one), too large to drop")
         out[name] = _solid(main[0])
         volumes[name] = main[1]
         dropped[name] = rest
