@@ -432,19 +432,20 @@ def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], hol
         planes.append(BRepBuilderAPI_MakeFace(gp_Pln(gp_Pnt(*q.tolist()), gp_Dir(*n.tolist())),
                                               -size, size, -size, size).Face())
 
-    def near(shape, whole: bool) -> tuple[list, list[bool]]:
-        # Of a holder's faces only those near a local lattice face or the slab can be split.
+    def near(shape, cutter: _Solid | None) -> tuple[list, list[bool]]:
+        # Of a holder's faces only those near a local lattice face, the slab or its cutter (which
+        # splits its faces on a shared hole wall) can be split: the others (and their edges) stay out.
         sf = subshapes(shape, TopAbs_FACE)
-        if whole:
-            return sf, [True] * len(sf)
         boxes = face_boxes(sf)
         touch = np.all((boxes[:, None, :3] <= lb[None, :, 3:] + BOX_TOLERANCE_MM)
                        & (boxes[:, None, 3:] >= lb[None, :, :3] - BOX_TOLERANCE_MM), axis=2).any(axis=1)
+        if cutter is not None:
+            touch |= _touch(boxes, cutter.box)
         return sf, (_slab_hit(boxes, p0, n, half) | touch).tolist()
 
-    # A holder with a cutter goes in whole, with it: the cutter splits its faces (a shared hole wall).
-    tool_faces = [("holder", k, near(holders[k], cutters[k] is not None)) for k in holder_ids] + \
-                 [("cutter", k, near(cutters[k], True)) for k in holder_ids if cutters[k] is not None]
+    tool_faces = [("holder", k, near(holders[k], cutter_solids.get(k))) for k in holder_ids] + \
+                 [("cutter", k, (subshapes(cutters[k], TopAbs_FACE), [True] * len(subshapes(cutters[k], TopAbs_FACE))))
+                  for k in holder_ids if cutters[k] is not None]
     op = BOPAlgo_Builder()
     op.AddArgument(compound(mine))
     for _, _, (sf, split) in tool_faces:
@@ -464,11 +465,15 @@ def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], hol
     origin: dict[int, set] = {}
     whole: dict[int, int] = {}  # piece index -> the local lattice face it is, unsplit
 
+    aside = set()  # pieces that are tool faces kept out of the fuse (as they are)
+
     def add(face, tag, split=True):
         images = _images(op, face) if split else [face]
         for part in images:
             i = pieces.Add(part)
             origin.setdefault(i, set()).add(tag)
+            if not split:
+                aside.add(i - 1)
         return i if len(images) == 1 and images[0] is face else None
 
     for j, f in zip(face_ids, mine):
@@ -518,7 +523,7 @@ def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], hol
     outer = {i for i, kind in enumerate(kinds)
              if "cap" in kind and any(rim.Contains(e) for e in subshapes(parts[i], TopAbs_EDGE))}
     new, sides, lat, whole_kept, caps = [], [], [], [], {0: [], 1: []}
-    dropped_faces, dropped_known = [], 0.0
+    dropped_faces, dropped_known, fused_in = [], 0.0, []
     fused = set()
     for i, (face, kind) in enumerate(zip(parts, kinds)):
         if "cap" in kind:
@@ -555,6 +560,7 @@ def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], hol
             new.append(oriented)
             sides.append(side)
             lat.append("lattice" in kind)
+            fused_in.append(i not in aside)
         elif "lattice" in kind:
             if known:
                 dropped_known += float(known_volumes[whole[i]])
@@ -568,7 +574,8 @@ def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], hol
     dropped = dropped_known + float(_face_volumes(dropped_faces, PIECE_REL_ERROR).sum())
     times["piece_volumes"] = time.perf_counter() - t
     t = time.perf_counter()
-    if not BRepCheck_Analyzer(compound(new + caps[0] + caps[1]), True, threads).IsValid():
+    made = [f for f, fuse in zip(new, fused_in) if fuse] + caps[0] + caps[1]  # a tool's other faces are its own
+    if not BRepCheck_Analyzer(compound(made), True, threads).IsValid():
         raise LocalSplitError("local split: BRepCheck finds a split face invalid")
     times["check"] = time.perf_counter() - t
     times["job_cpu"] = time.process_time() - cpu
