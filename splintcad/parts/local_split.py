@@ -743,7 +743,9 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     far = ~local
     far_top = far & (hc > 0)
     far_bottom = far & (hc < 0)
-    corners = np.concatenate([fb[local][:, :3], fb[local][:, 3:]]) if local.any() else p0[None]
+    # The planes reach 10 mm past every local face and holder (a cap is never on their rim).
+    boxes = np.concatenate([fb[local], holder_boxes] + [b for b in tool_boxes])
+    corners = np.concatenate([boxes[:, :3], boxes[:, 3:], p0[None]])
     size = float(np.linalg.norm(corners - p0, axis=1).max()) + 10.0
     known = None
     if face_volumes is not None and len(face_volumes) == len(faces):
