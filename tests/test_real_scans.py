@@ -194,18 +194,27 @@ def test_dev_scan_builds_a_splint(cached_build, name):
 
 
 @pytest.mark.slow
-def test_a_scan_moved_far_away_gives_the_same_lattice(tmp_path):
+def test_a_scan_moved_far_away_gives_the_same_lattice(cached_build, tmp_path):
     """1e6 mm (1 km) from the origin: the frame of work is the same (mesh.scan.snap_frame), so is
-    the lattice, moved back."""
+    the draft lattice, moved back. The unmoved draft is the shared full build's (its origin is 0)."""
+    from splintcad.errors import SplintError
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import DRAFT_STAGES, BuildState, run_stages
+
     path = _need(SCANS / "forearm_hand_fabcare.obj")  # metres
+    try:
+        plain = cached_build(path)
+        plain_origin, plain_draft = plain.repair.origin_mm, plain.draft
+    except SplintError:
+        state = _front_end(path)
+        plain_origin, plain_draft = state.repair.origin_mm, state.draft
     mesh = trimesh.load(path, force="mesh", process=False)
     moved = tmp_path / "moved.obj"  # all 17 digits: STL and trimesh's PLY hold float32
     with open(moved, "w") as f:
         np.savetxt(f, np.asarray(mesh.vertices, float) + [1000.0, -1000.0, 1000.0], fmt="v %.17g %.17g %.17g")
         np.savetxt(f, np.asarray(mesh.faces) + 1, fmt="f %d %d %d")
-    plain = _front_end(path)
-    far = _front_end(moved)
-    assert plain.repair.origin_mm == (0.0, 0.0, 0.0) and far.repair.origin_mm == (1e6, -1e6, 1e6)
-    np.testing.assert_array_equal(plain.lattice.faces, far.lattice.faces)
-    size = np.ptp(plain.lattice.vertices, axis=0).max()
-    assert np.abs(far.lattice.vertices - plain.lattice.vertices).max() <= 1e-6 * size
+    far, _ = run_stages(BuildState(str(moved), DesignParams()), DRAFT_STAGES, progress=None)
+    assert plain_origin == (0.0, 0.0, 0.0) and far.repair.origin_mm == (1e6, -1e6, 1e6)
+    np.testing.assert_array_equal(plain_draft.faces, far.draft.faces)
+    size = np.ptp(plain_draft.vertices, axis=0).max()
+    assert np.abs(far.draft.vertices - plain_draft.vertices).max() <= 1e-6 * size

@@ -1,8 +1,8 @@
 """Distances from the skin, vectorised: what keeps every part of the splint off the limb.
 
 :class:`SkinDistance` answers signed distance queries (mm, positive outside)
-against the skin scan for many points at once (VTK's implicit distance of a
-triangle mesh over whole arrays, the sign from libigl's fast winding number:
+against the skin scan for many points at once (libigl's AABB tree of the
+triangles over whole arrays, the sign from libigl's fast winding number:
 no per-point Python loop, no OCCT boolean).
 
 :func:`clear_lattice` is the clearance stage: :func:`flip_deep_bars` swaps a
@@ -47,24 +47,19 @@ LIFT_STEP_MM = 2.0
 class SkinDistance:
     """Signed distance to a skin (mm, positive outside), for many points at once.
 
-    The distance is VTK's ``vtkImplicitPolyDataDistance`` (a cell locator and
-    the exact closest point on the triangles), evaluated over whole arrays of
-    points in C++. With ``near`` (points, mm) only the skin within
+    The distance is libigl's (an AABB tree of the triangles, built once, and
+    the exact closest point on them), evaluated over whole arrays of points in
+    C++. With ``near`` (points, mm) only the skin within
     ``margin_mm`` of their bounding box is kept for it, which is all the
     splint can come close to. The sign is the generalised winding number's
     (libigl's fast winding number of the whole skin, its open cuts capped by
     fans): inside where it is above one half. The sign from the closest
-    face's normal (VTK's own) is wrong in the pockets of a folded or
+    face's normal is wrong in the pockets of a folded or
     self-intersecting scan (a photogrammetry foot's toes: points 6 mm out
     taken 6 mm in), and a point on its wrong side makes the lift chase it.
     """
 
     def __init__(self, skin: trimesh.Trimesh, near: np.ndarray | None = None, margin_mm: float = 25.0):
-        from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
-        from vtkmodules.vtkCommonCore import vtkPoints
-        from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
-        from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
-
         faces = np.asarray(skin.faces, np.int64)
         closed = skin if skin.is_watertight else fan_caps(skin)[0]
         self._winding = igl.FastWindingNumberBVH()
@@ -76,29 +71,17 @@ class SkinDistance:
             keep = np.all((tri.max(axis=1) >= lo) & (tri.min(axis=1) <= hi), axis=1)
             if keep.any():
                 faces = faces[keep]
-        points = vtkPoints()
-        points.SetData(numpy_to_vtk(np.ascontiguousarray(skin.vertices, dtype=np.float64), deep=True))
-        cells = vtkCellArray()
-        cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64), deep=True),
-                      numpy_to_vtkIdTypeArray(np.ascontiguousarray(faces.ravel()), deep=True))
-        poly = vtkPolyData()
-        poly.SetPoints(points)
-        poly.SetPolys(cells)
-        self._poly = poly  # VTK keeps a reference, but the arrays must outlive it here too
-        self._implicit = vtkImplicitPolyDataDistance()
-        self._implicit.SetInput(poly)
+        self._vertices = np.ascontiguousarray(skin.vertices, dtype=np.float64)
+        self._faces = np.ascontiguousarray(faces)
+        self._tree = igl.AABB()
+        self._tree.init(self._vertices, self._faces)
 
     @classmethod
     def of(cls, skin: trimesh.Trimesh, near: np.ndarray | None = None, margin_mm: float = 25.0) -> "SkinDistance":
         return cls(skin, near, margin_mm)
 
     def _unsigned(self, p: np.ndarray) -> np.ndarray:
-        from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-        from vtkmodules.vtkCommonCore import vtkDoubleArray
-
-        out = vtkDoubleArray()
-        self._implicit.FunctionValue(numpy_to_vtk(p, deep=True), out)
-        return np.abs(vtk_to_numpy(out).astype(float))
+        return np.sqrt(self._tree.squared_distance(self._vertices, self._faces, p)[0])
 
     def _sign(self, p: np.ndarray) -> np.ndarray:
         """-1 inside the skin (winding number above one half, either winding), +1 outside."""
