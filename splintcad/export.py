@@ -20,6 +20,7 @@ import re
 import uuid
 import zipfile
 from collections.abc import Mapping
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -867,7 +868,7 @@ class PartMeshJobs:
     back) and mesh them serially, each as :func:`part_mesh` does in this
     process, so the meshes are the same. With ``workers`` 1 (default
     :func:`splintcad.brep.workers.default_workers`) or one shape, :meth:`result`
-    meshes them here instead. ``shapes``: ``{name: build123d Shape}``;
+    meshes them here instead, and so it meshes those of a worker that died. ``shapes``: ``{name: build123d Shape}``;
     ``volumes``: ``{name: B-rep volume mm^3}`` where known; ``labels``:
     ``{name: what errors call it}``.
     """
@@ -900,12 +901,17 @@ class PartMeshJobs:
 
     def result(self) -> dict[str, PartMesh]:
         """``{name: PartMesh}`` in the order of ``shapes``; raises what :func:`part_mesh` raised."""
-        if self._futures is None:
-            return {name: part_mesh(shape, **kwargs) for name, (shape, kwargs) in self._jobs.items()}
-        try:
-            return {name: future.result() for name, future in self._futures.items()}
-        finally:
-            self.close()
+        done: dict[str, PartMesh] = {}
+        if self._futures is not None:
+            try:
+                for name, future in self._futures.items():
+                    done[name] = future.result()
+            except BrokenProcessPool:
+                pass  # a worker died (out of memory, say): what is missing is meshed here
+            finally:
+                self.close()
+        return {name: done[name] if name in done else part_mesh(shape, **kwargs)
+                for name, (shape, kwargs) in self._jobs.items()}
 
 
 def write_stl(mesh: PartMesh, path: str | os.PathLike) -> Path:

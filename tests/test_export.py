@@ -1,5 +1,6 @@
 """Export: STEP names and units, watertight STL with absolute deflection, 3MF, weight."""
 
+import os
 import shutil
 import zipfile
 from pathlib import Path
@@ -278,6 +279,21 @@ def test_part_meshes_in_workers_are_the_ones_made_here(part):
         here = part_mesh(shape, 0.05)
         assert np.array_equal(here.vertices, there[name].vertices) and np.array_equal(here.faces, there[name].faces)
         assert here.facts() == there[name].facts()
+
+
+def _die(token, name):
+    os._exit(3)
+
+
+def test_part_meshes_of_a_dead_worker_are_made_here(part, monkeypatch):
+    """A worker that dies (out of memory, say) breaks the pool: its parts are meshed in this process."""
+    import copy
+
+    from splintcad import export
+
+    monkeypatch.setattr(export, "_mesh_in_worker", _die)
+    out = export.PartMeshJobs({"top": copy.deepcopy(part), "bottom": copy.deepcopy(part)}, 0.05, workers=2).result()
+    assert list(out) == ["top", "bottom"] and all(m.refinements == 0 and len(m.faces) > 1000 for m in out.values())
 
 
 def test_3mf(part, tmp_path):
