@@ -15,6 +15,7 @@ import ctypes
 import hashlib
 import itertools
 import math
+import multiprocessing
 import os
 import re
 import uuid
@@ -861,16 +862,17 @@ def _mesh_in_worker(token: int, name: str) -> PartMesh:
 
 
 class PartMeshJobs:
-    """:func:`part_mesh` of several shapes side by side, one forked worker process per shape, while the
-    caller goes on; :meth:`result` waits for them.
+    """:func:`part_mesh` of several shapes side by side in forked worker processes (as many as shapes,
+    at most ``workers``) while the caller goes on; :meth:`result` waits for them.
 
     The workers inherit the shapes (nothing is serialised but the meshes coming
     back) and mesh them serially, each as :func:`part_mesh` does in this
     process, so the meshes are the same. With ``workers`` 1 (default
-    :func:`splintcad.brep.workers.default_workers`) or one shape, :meth:`result`
-    meshes them here instead, and so it meshes those of a worker that died. ``shapes``: ``{name: build123d Shape}``;
-    ``volumes``: ``{name: B-rep volume mm^3}`` where known; ``labels``:
-    ``{name: what errors call it}``.
+    :func:`splintcad.brep.workers.default_workers`), one shape, or no workers
+    to be had (no fork, a daemon process), :meth:`result` meshes them here
+    instead, as it meshes those of a worker that died. ``shapes``: ``{name:
+    build123d Shape}``; ``volumes``: ``{name: B-rep volume mm^3}`` where known;
+    ``labels``: ``{name: what errors call it}``.
     """
 
     def __init__(self, shapes: Mapping[str, object], deflection_mm: float = STL_DEFLECTION_MM,
@@ -882,15 +884,15 @@ class PartMeshJobs:
                       for name, shape in shapes.items()}
         workers = min(default_workers() if workers is None else int(workers), len(self._jobs))
         self._pool = self._futures = None
-        if workers > 1:
+        if workers > 1 and "fork" in multiprocessing.get_all_start_methods():  # spawned ones would not inherit
             self._token = id(self)
             _TO_MESH[self._token] = self._jobs  # before the first submit: the workers fork then
             self._pool = fork_pool(workers)
             try:
                 self._futures = {name: self._pool.submit(_mesh_in_worker, self._token, name) for name in self._jobs}
-            except BaseException:
+            except Exception:  # no workers here (a daemon process may not start any): mesh in result()
+                self._futures = None
                 self.close()
-                raise
 
     def close(self) -> None:
         """End the workers (also when their meshes are not wanted any more)."""
