@@ -16,6 +16,21 @@ def _distance(skin: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     return trimesh.proximity.closest_point(skin, points)[1]
 
 
+def _open_tube(radius: float, height: float, sections: int = 64, step_mm: float = 4.0) -> trimesh.Trimesh:
+    """An open cylinder about z (centred at 0) of well-shaped triangles about ``step_mm`` tall (a cylinder's
+    side subdivided to size is slivers a few hundredths of a mm wide, which cost the offset's sampling)."""
+    rings = int(np.ceil(height / step_mm)) + 1
+    a = np.linspace(0.0, 2 * np.pi, sections, endpoint=False)
+    z = np.linspace(-height / 2, height / 2, rings)
+    v = np.column_stack([np.tile(radius * np.cos(a), rings), np.tile(radius * np.sin(a), rings), np.repeat(z, sections)])
+    i, j = np.meshgrid(np.arange(rings - 1), np.arange(sections), indexing="ij")
+    p0, p1 = i * sections + j, i * sections + (j + 1) % sections
+    q0, q1 = p0 + sections, p1 + sections
+    faces = np.concatenate([np.column_stack([p0.ravel(), p1.ravel(), q1.ravel()]),
+                            np.column_stack([p0.ravel(), q1.ravel(), q0.ravel()])])
+    return trimesh.Trimesh(v, faces, process=False)
+
+
 def test_thick_solid_has_one_outer_sheet():
     """A ball far thicker than twice the offset: no inner sheet (its pocket is filled)."""
     ball = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
@@ -31,8 +46,7 @@ def test_thick_solid_has_one_outer_sheet():
 
 def test_open_tube_is_capped_and_offset_outside_only():
     """An open cylinder (two cut rims): the offset is one closed surface around the capped tube."""
-    tube = trimesh.creation.cylinder(radius=30.0, height=120.0, sections=64)
-    tube = trimesh.Trimesh(tube.vertices, tube.faces[np.abs(tube.face_normals[:, 2]) < 0.5]).subdivide_to_size(4.0)
+    tube = _open_tube(30.0, 120.0)
     closed, rims, added = close_rims(tube)
     assert rims == 2 and added > 0 and closed.is_watertight
     mesh, report = offset_surface(tube, 2.0)
@@ -91,8 +105,7 @@ def test_a_region_cropped_offset_is_the_whole_offset_between_its_planes():
     """A long tube offset for a region in its middle: the same surface between the planes, a smaller field."""
     from splintcad.params import Plane
 
-    tube = trimesh.creation.cylinder(radius=25.0, height=300.0, sections=64)
-    tube = trimesh.Trimesh(tube.vertices, tube.faces[np.abs(tube.face_normals[:, 2]) < 0.5]).subdivide_to_size(4.0)
+    tube = _open_tube(25.0, 300.0)
     planes = (Plane((0, 0, -40.0), (0, 0, 1)), Plane((0, 0, 30.0), (0, 0, -1)))
     whole, whole_report = offset_surface(tube, 2.0)
     cropped, report = offset_surface(tube, 2.0, planes=planes)
