@@ -11,6 +11,7 @@ Deterministic for a seed.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -242,7 +243,13 @@ def example(seed: int = 0) -> trimesh.Trimesh:
     """The built-in example scan (``splintcad build --example``): :func:`forearm_with_hand`'s skin, mm.
 
     A forearm with a palm and a thumb, so the default build makes a wrist splint, the kind the tool
-    is for (``forearm_with_hand(seed).truth`` holds its landmarks)."""
+    is for (``forearm_with_hand(seed).truth`` holds its landmarks). Made once per seed and process
+    (the construction's unions take about a second): each call returns a fresh copy."""
+    return _example_mesh(seed).copy()
+
+
+@functools.lru_cache(maxsize=4)
+def _example_mesh(seed: int) -> trimesh.Trimesh:
     return forearm_with_hand(seed=seed).mesh
 
 
