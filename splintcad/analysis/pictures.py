@@ -34,7 +34,8 @@ PART_COLOURS = {"top": np.array([0.90, 0.55, 0.20]), "bottom": np.array([0.25, 0
 
 def _png(fig) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
+    # zlib level 3: half the time of the default 6, 5 % larger
+    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None}, pil_kwargs={"compress_level": 3})
     plt.close(fig)
     return buf.getvalue()
 
