@@ -79,27 +79,3 @@ def test_remesh_is_deterministic(example_draft_state):
     a = rm.remesh(state.patch, 13.0, 2.0)
     np.testing.assert_array_equal(a.vertices, state.draft.vertices)
     np.testing.assert_array_equal(a.faces, state.draft.faces)
-
-
-def test_a_dense_patch_is_decimated_by_the_fast_simplifier(monkeypatch):
-    """Above ``DENSE_PATCH_FACES`` (lowered here for a small tube) the first decimation is
-    Fast-Quadric-Mesh-Simplification's; the lattice is still a clean one at the spacing, twice the same."""
-    calls = []
-    simplify = rm.fast_simplification.simplify
-    monkeypatch.setattr(rm, "DENSE_PATCH_FACES", 5_000)
-    monkeypatch.setattr(rm.fast_simplification, "simplify", lambda *a, **k: calls.append(1) or simplify(*a, **k))
-    n, rows = 80, 50  # a tube 25 mm in radius, 100 mm long, of about 2 mm triangles
-    t = 2 * np.pi * np.arange(n) / n
-    z = np.linspace(0.0, 100.0, rows)
-    v = np.column_stack([25 * np.cos(np.tile(t, rows)), 25 * np.sin(np.tile(t, rows)), np.repeat(z, n)])
-    i = (np.arange(rows - 1)[:, None] * n + np.arange(n)[None]).ravel()
-    j = (np.arange(rows - 1)[:, None] * n + (np.arange(n)[None] + 1) % n).ravel()
-    faces = np.vstack([np.column_stack([i, j, i + n]), np.column_stack([j, j + n, i + n])])
-    patch = trimesh.Trimesh(v, faces, process=False)
-    a, b = rm.remesh(patch, 13.0, 2.0), rm.remesh(patch, 13.0, 2.0)
-    assert len(calls) == 2
-    np.testing.assert_array_equal(a.vertices, b.vertices)
-    assert abs(a.edge_lengths.mean() / 13.0 - 1) < 0.03
-    mesh = trimesh.Trimesh(a.vertices, a.faces, process=False)
-    assert len(mesh.split(only_watertight=False)) == 1 and mesh.is_winding_consistent
-    assert len(a.boundary_loops) == 2

@@ -8,9 +8,7 @@ plane cuts leave rims of 1 mm edges. So:
 1. decimation, rims allowed to collapse, down to about the face count of the
    target spacing (this also makes step 2 fast): libigl's shortest-edge
    collapse down to ``COARSE_FACTOR`` x that count (fast, keeps the patch
-   manifold; a patch of more than ``DENSE_PATCH_FACES``, a large limb's, by the
-   Fast-Quadric-Mesh-Simplification library, ten times faster there), then
-   MeshLab's quadric edge collapse the rest of the way. Done
+   manifold), then MeshLab's quadric edge collapse the rest of the way. Done
    once per call: the target corrections and retries below start from it;
 2. isotropic remeshing at the target length;
 3. collapse rim edges shorter than ``RIM_MERGE_FRACTION`` of the target (after
@@ -37,7 +35,6 @@ an error, naming what the user can change.
 
 from __future__ import annotations
 
-import fast_simplification
 import igl
 import numpy as np
 import pymeshlab
@@ -55,8 +52,6 @@ RETRY_FACTORS = (1.03, 0.97, 1.06, 0.94)
 #: Targets (x the corrected one) tried when a draft has a closed hole: slivers move with small changes.
 SLIVER_FACTORS = (0.99, 1.01, 0.98, 1.02)
 COARSE_FACTOR = 8
-#: A patch with more faces is decimated by Fast-Quadric-Mesh-Simplification instead of libigl (step 1).
-DENSE_PATCH_FACES = 250_000
 
 
 def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
@@ -107,13 +102,7 @@ def _closed_holes(lattice: Lattice) -> int:
 def _coarse(vertices: np.ndarray, faces: np.ndarray, area: float, spacing_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """The patch decimated to about the face count of equilateral triangles of side ``spacing_mm``."""
     count = max(int(area / (np.sqrt(3) / 4 * spacing_mm**2)), 8)
-    if len(faces) > DENSE_PATCH_FACES and len(faces) > COARSE_FACTOR * count:
-        # A large limb's patch (hundreds of thousands of cell-sized triangles): the fast quadric
-        # simplifier does in a fraction of a second what libigl's edge collapse takes seconds for.
-        v, f = fast_simplification.simplify(np.ascontiguousarray(vertices, np.float64),
-                                            np.ascontiguousarray(faces, np.int32), target_count=COARSE_FACTOR * count)
-        vertices, faces = np.asarray(v, float), np.asarray(f, np.int64)
-    elif len(faces) > COARSE_FACTOR * count:
+    if len(faces) > COARSE_FACTOR * count:
         try:
             v, f, _, _ = igl.decimate(np.asfortranarray(vertices), np.asfortranarray(faces, np.int32),
                                       COARSE_FACTOR * count)
