@@ -676,6 +676,25 @@ def merge_by_position(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
     return np.asarray(vertices, float)[first[order]], rank[inverse.ravel()][np.asarray(faces)]
 
 
+def _padded(face_ids: np.ndarray, count: int) -> np.ndarray:
+    """``face_ids`` cut or padded with -1 (no B-rep face) to ``count`` triangles."""
+    return np.concatenate([face_ids, np.full(max(count - len(face_ids), 0), -1)])[:count]
+
+
+def drop_collapsed(faces: np.ndarray, face_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(faces, face ids) without the triangles that have a repeated vertex.
+
+    :func:`merge_by_position` collapses a sliver whose two corners share a
+    float32 position. Such a triangle has no area in the file, and 3MF readers
+    refuse it (lib3mf: "invalid parameter"). Its directed edges match one
+    another (a-a; a-b and b-a), so dropping it keeps a closed mesh closed. It
+    also takes two uses off the edge it doubled.
+    """
+    f = np.asarray(faces)
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    return f[keep], np.asarray(face_ids)[keep]
+
+
 def closed_surface(faces: np.ndarray) -> tuple[bool, int]:
     """(closed, pinched edges) of a triangle mesh given by vertex ids.
 
@@ -741,7 +760,8 @@ class PartMesh:
     cracks_closed, pinches_flipped and pinches_split: repairs made
     (:func:`close_cracks`, :func:`unpinch`); refinements: times the deflection was halved to get rid
     of pinched edges no flip could remove; faces_filled: sliver faces BRepMesh left bare, filled
-    from their edges' nodes (:func:`brep_mesh`).
+    from their edges' nodes (:func:`brep_mesh`); collapsed_dropped: triangles left with a repeated
+    vertex once vertices at one float32 position were merged, dropped (:func:`drop_collapsed`).
     """
 
     vertices: np.ndarray
@@ -753,6 +773,7 @@ class PartMesh:
     pinches_split: int = 0
     refinements: int = 0
     faces_filled: int = 0
+    collapsed_dropped: int = 0
 
     def facts(self) -> dict:
         return {"triangles": int(len(self.faces)), "vertices": int(len(self.vertices)),
@@ -760,7 +781,8 @@ class PartMesh:
                 "chordal_deviation_mm": round(self.chordal_deviation_mm, 5),
                 "closed_2_manifold": True, "cracks_closed": self.cracks_closed,
                 "pinched_edges_flipped": self.pinches_flipped, "pinched_edges_split": self.pinches_split,
-                "refinements": self.refinements, "faces_filled": self.faces_filled}
+                "refinements": self.refinements, "faces_filled": self.faces_filled,
+                "collapsed_triangles_dropped": self.collapsed_dropped}
 
 
 #: How often :func:`part_mesh` halves the deflection to get rid of open cracks, pinched edges or
@@ -829,12 +851,17 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
         # As an STL reader sees it: vertices at the same (float32) position are one. Two sheets of the
         # B-rep that meet at distinct vertices of the same place share an edge then: split it too.
         vertices, faces = merge_by_position(vertices, faces)
+        merged = len(faces)
+        faces, ids = drop_collapsed(faces, _padded(face_ids, len(faces)))
+        collapsed = merged - len(faces)
         closed, pinched = closed_surface(faces)
         if closed and pinched:
-            ids = np.concatenate([face_ids, np.full(max(len(faces) - len(face_ids), 0), -1)])[:len(faces)]
             vertices, faces, more_flips, more_splits = unpinch(vertices, faces, ids)
             flips, splits = flips + more_flips, splits + more_splits
             vertices, faces = merge_by_position(vertices, faces)
+            merged = len(faces)
+            faces, _ = drop_collapsed(faces, _padded(ids, len(faces)))
+            collapsed += merged - len(faces)
             closed, pinched = closed_surface(faces)
         if closed and pinched == 0:
             break
@@ -848,7 +875,7 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
     allowed = 1.1 * deflection * mesh.area + 1e-3 * brep_volume
     if abs(mesh.volume - brep_volume) > allowed:
         raise StageError(f"{name}: mesh volume {mesh.volume:.1f} mm3 vs B-rep {brep_volume:.1f} mm3")
-    return PartMesh(vertices, faces, deflection, deviation, cracks, flips, splits, refinement, filled)
+    return PartMesh(vertices, faces, deflection, deviation, cracks, flips, splits, refinement, filled, collapsed)
 
 
 _TO_MESH: dict[int, dict[str, tuple[object, dict]]] = {}

@@ -385,3 +385,29 @@ def test_sliver_face_brepmesh_leaves_bare_is_filled_from_its_edges(name):
     # A tolerance the fill cannot meet is refused, not met by a flat patch.
     with pytest.raises(StageError, match="off its surface"):
         brep_mesh(shape, fill_tolerance_mm=1e-12)
+
+
+def test_slivers_collapsed_by_the_float32_merge_are_dropped_and_the_mesh_stays_closed():
+    """A vertex 1e-11 mm from another (the same float32 position) splitting an edge: merging them leaves
+    two triangles with a repeated vertex (3MF readers refuse them); dropping those gives back the
+    closed mesh without the split."""
+    from splintcad.export import closed_surface, drop_collapsed, merge_by_position
+
+    ball = trimesh.creation.icosphere(subdivisions=1, radius=10.0)
+    v, f = np.asarray(ball.vertices, float), np.asarray(ball.faces, np.int64)
+    t1 = 0
+    u, w, x = f[t1]
+    t2 = next(i for i, g in enumerate(f) if i != t1 and u in g and w in g)  # the triangle across u-w
+    y = next(k for k in f[t2] if k not in (u, w))
+    m = len(v)
+    v = np.vstack([v, v[u] * (1 + 1e-12)])  # next to u (zero coordinates stay zero: the same float32)
+    split = np.array([[u, m, x], [m, w, x], [m, u, y], [w, m, y]])
+    f = np.vstack([np.delete(f, [t1, t2], axis=0), split])
+    assert closed_surface(f) == (True, 0)
+    mv, mf = merge_by_position(v, f)
+    repeated = (mf[:, 0] == mf[:, 1]) | (mf[:, 1] == mf[:, 2]) | (mf[:, 2] == mf[:, 0])
+    assert repeated.sum() == 2
+    kept, ids = drop_collapsed(mf, np.arange(len(mf)))
+    assert len(kept) == len(ball.faces) and np.array_equal(ids, np.flatnonzero(~repeated))
+    assert closed_surface(kept) == (True, 0)
+    assert trimesh.Trimesh(mv, kept, process=False).is_watertight
