@@ -61,14 +61,15 @@ class Surface:
         # The tree and the trimesh are caches: rebuilt on demand after unpickling.
         return {k: v for k, v in self.__dict__.items() if k not in ("_tree", "mesh")}
 
-    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(unsigned distance, closest point on the surface) of each point, mm (libigl's AABB tree: exact)."""
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(unsigned distance mm, index of the closest face, closest point on it mm) of each point
+        (libigl's AABB tree: exact)."""
         points = np.asarray(points, float).reshape(-1, 3)
         if len(points) == 0:
-            return np.zeros(0), np.zeros((0, 3))
+            return np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3))
         tree, vertices, faces = self._tree
-        sq, _, nearest = tree.squared_distance(vertices, faces, points)
-        return np.sqrt(sq), np.asarray(nearest, float).reshape(-1, 3)
+        sq, face, nearest = tree.squared_distance(vertices, faces, points)
+        return np.sqrt(sq), np.asarray(face, np.int64).reshape(-1), np.asarray(nearest, float).reshape(-1, 3)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distance in mm from each point to the surface (libigl's AABB tree: exact)."""

@@ -112,7 +112,6 @@ import itertools
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-import igl
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
@@ -402,10 +401,7 @@ class _Constraint:
         self.tris = _Primitives(support.vertices, support.faces)
         self.smooth = smooth
         self.faces = np.ascontiguousarray(support.faces, np.int64)
-        self.support_vertices = np.ascontiguousarray(support.vertices, float)
-        if smooth:
-            self.tree = igl.AABB()
-            self.tree.init(self.support_vertices, self.faces)
+        self.support = support
         fn = np.cross(self.tris.e1, self.tris.e2)  # area-weighted face normals
         vn = np.stack([np.bincount(support.faces.ravel(), np.repeat(fn[:, c], 3), len(support.vertices))
                        for c in range(3)], 1)
@@ -467,9 +463,9 @@ class _Constraint:
         tangent is zero off the rim.
         """
         if self.smooth:
-            # libigl's AABB tree (built once): the same exact closest points, several times faster
-            # than the candidate sets below, which the paper's mode keeps for its region codes.
-            _, face, q = self.tree.squared_distance(self.support_vertices, self.faces, np.asarray(x, float))
+            # libigl's AABB tree (the support's own, built once): the same exact closest points, several
+            # times faster than the candidate sets below, which the paper's mode keeps for its region codes.
+            _, face, q = self.support.closest(x)
         else:
             q, face, region, _ = self.tris.closest(x, self.cache)
         if self.smooth:

@@ -70,7 +70,7 @@ def remesh(patch: trimesh.Trimesh, spacing_mm: float, bar_radius_mm: float,
         vertices, faces, target = _isotropic_mended(coarse, patch, target, iterations, spacing_mm)
         # MeshLab reprojects onto its decimated working copy; put the nodes back
         # on the patch itself (moves of up to ~2 mm, mean ~0.2 mm).
-        vertices = surface.closest(vertices)[1]
+        vertices = surface.closest(vertices)[2]
         return Lattice(vertices, faces, bar_radius_mm, surface), target
 
     target = spacing_mm
