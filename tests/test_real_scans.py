@@ -7,7 +7,7 @@ parts tests): each part one valid solid, no closed hole in the final lattice
 (after the rim band and the clearance stage), the skin clearance of bars,
 nodes and holders in report.json within what the splint stage requires. The
 hand model is refused under ``units=auto`` (with the size each unit would
-give) and goes through with ``scale_mm_per_unit=0.1``; the cast (a thin shell
+give) and is built whole with ``scale_mm_per_unit=0.1``; the cast (a thin shell
 scanned inside and out) is built on its outer wall. A scan moved 1e6 mm away
 gives the same lattice. Skipped when ../shared is absent; the builds are slow.
 """
@@ -152,19 +152,22 @@ def test_dev_scan_front_end(cached_build, name):
 
 
 @pytest.mark.slow
-def test_handmold_front_end_with_a_scale():
-    state = _front_end(HANDMOLD, scale_mm_per_unit=0.1)
-    assert state.repair.units == "scale" and state.repair.scale_to_mm == 0.1
-    _check_front_end(state)
+def test_handmold_builds_with_a_scale(cached_build):
+    """The unitless hand model at 0.1 mm per unit, built whole: the front end's checks and the splint's."""
+    result = _built(cached_build, _need(HANDMOLD), scale_mm_per_unit=0.1)
+    repair = result.report["stages"]["load"]["repair"]
+    assert repair["units"] == "scale" and repair["scale_to_mm"] == 0.1 and not repair["units_inferred"]
+    _check_front_end_report(result)
+    _check_splint(result)
 
 
-def _built(cached_build, source):
+def _built(cached_build, source, **design):
     """The cached full build; a failure in another issue's stage (region, rim, solid, parts) skips
     naming it, one in the front end fails."""
     from splintcad.errors import SplintError
 
     try:
-        return cached_build(source)
+        return cached_build(source, **design)
     except SplintError as exc:
         _skip_if_other_stage(exc, source)
         raise
@@ -177,9 +180,14 @@ def test_dev_scan_builds_a_splint(cached_build, name):
     tests): two parts, each one valid solid; no closed hole in the final lattice (rim bars and the
     clearance stage's flips and lifts included); bars, nodes and holders clear the skin as far as
     the splint stage requires, from report.json."""
+    _check_splint(_built(cached_build, _need(SCANS / name)))
+
+
+def _check_splint(result) -> None:
+    """Two parts, each one valid solid; no closed hole in the final lattice; bars, nodes and holders
+    as far from the skin as the splint stage requires (report.json)."""
     from splintcad.lattice.measure import measure
 
-    result = _built(cached_build, _need(SCANS / name))
     parts = result.splint.parts
     stages = result.report["stages"]
     assert sorted(p.label for p in parts) == ["bottom", "top"]
