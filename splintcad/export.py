@@ -397,7 +397,7 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         first[label[::-1]] = np.arange(len(label))[::-1]  # smallest id of each group
         faces_out = first[label][faces_out]
     # Fans at sphere poles and slivers on seams collapse to repeated indices: drop them.
-    keep = (faces_out[:, 0] != faces_out[:, 1]) & (faces_out[:, 1] != faces_out[:, 2]) & (faces_out[:, 0] != faces_out[:, 2])
+    keep = ~_repeated_vertex(faces_out)
     if fills:
         # A fill is wound to use each edge it shares with its neighbours the other way round.
         ids = np.concatenate(face_of)
@@ -691,8 +691,13 @@ def drop_collapsed(faces: np.ndarray, face_ids: np.ndarray) -> tuple[np.ndarray,
     also takes two uses off the edge it doubled.
     """
     f = np.asarray(faces)
-    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    keep = ~_repeated_vertex(f)
     return f[keep], np.asarray(face_ids)[keep]
+
+
+def _repeated_vertex(faces: np.ndarray) -> np.ndarray:
+    """(m,) True for the triangles that name one vertex twice or more."""
+    return (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0])
 
 
 def closed_surface(faces: np.ndarray) -> tuple[bool, int]:
@@ -839,9 +844,8 @@ def part_mesh(shape, deflection_mm: float = STL_DEFLECTION_MM, angular_deflectio
         closed, _pinched = closed_surface(faces)
         cracks = 0
         if not closed:
-            n_before = len(faces)
             faces, cracks = close_cracks(vertices, faces, deflection)
-            face_ids = np.concatenate([face_ids, np.full(len(faces) - n_before, -1)])
+            face_ids = _padded(face_ids, len(faces))
             closed, _pinched = closed_surface(faces)
         if not closed and refinement < MAX_REFINEMENTS:
             continue  # a crack at a sliver face of the split: a finer mesh gives its edges shared nodes

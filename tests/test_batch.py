@@ -217,9 +217,8 @@ def test_dask_cluster_builds_the_same_files_as_a_local_run(clinic_run, tmp_path,
     summary = json.loads(capsys.readouterr().out)
     assert code == 0, summary
     assert [r["status"] for r in summary["rows"]] == ["ok"] and summary["runner"].startswith("dask")
-    for job in ("example",):
-        for name in BUILT:  # STEP included: export orders OCCT's colour styles (byte-identical across processes)
-            assert (out / job / name).read_bytes() == (local / job / name).read_bytes(), (job, name)
+    for name in BUILT:  # STEP included: export orders OCCT's colour styles (byte-identical across processes)
+        assert (out / "example" / name).read_bytes() == (local / "example" / name).read_bytes(), name
 
 
 @pytest.mark.slow  # the budget is noticed when the offset stage's C++ call returns: tens of seconds
