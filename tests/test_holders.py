@@ -150,3 +150,22 @@ def test_lift_nodes_clears_bars_and_spheres():
     after = lattice_clearance(sd, nodes, lattice.edges, 2.0, 2.5, samples=33)
     assert min(after["bars"], after["nodes"]) >= -0.2 - 0.02
     assert lift.lifted_nodes == len(nodes) and lift.after_mm >= -0.2 - 1e-3
+
+
+def test_mirrored_screw_block_is_the_other_countersink_side():
+    """The -1 screw block of a build is the +1 one mirrored in y = 0 (not built again): the same solid
+    and cutter as the template built with countersink_side=-1, with the same hole axis and radii."""
+    from splintcad.parts.splint import mirrored
+    from splintcad.parts.split import hole_radii
+
+    built = screw_block(bar_radius_mm=2.0, node_radius_mm=2.5, countersink_side=-1)
+    flip = mirrored(screw_block(bar_radius_mm=2.0, node_radius_mm=2.5, countersink_side=+1))
+    assert flip.part.is_valid and len(flip.part.solids()) == 1 and flip.part.label == built.part.label
+    for a, b in ((flip.part, built.part), (flip.cutter, built.cutter)):
+        assert a.volume == pytest.approx(b.volume, rel=1e-12)
+        assert sum(s.volume for s in a.cut(b).solids()) < 1e-9
+        assert sum(s.volume for s in b.cut(a).solids()) < 1e-9
+    assert np.allclose([np.r_[o, d] for o, d in flip.hole_axes], [np.r_[o, d] for o, d in built.hole_axes], atol=1e-12)
+    assert hole_radii(flip) == hole_radii(built)
+    assert flip.y_extent_mm == pytest.approx(built.y_extent_mm, abs=1e-9)
+    assert (flip.x_extent_mm, flip.z_extent_mm, flip.hardware) == (built.x_extent_mm, built.z_extent_mm, built.hardware)

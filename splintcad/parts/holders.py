@@ -479,41 +479,70 @@ def underside_mesh(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray, step: int = U
 
 
 def _below_mesh(fit: dict, bottom_z: float):
-    """The solid under a triangulated underside (:func:`underside_mesh`) down to ``bottom_z``, local frame (OCCT)."""
-    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakePolygon, BRepBuilderAPI_MakeSolid, \
-        BRepBuilderAPI_Sewing
+    """The solid under a triangulated underside (:func:`underside_mesh`) down to ``bottom_z``, local frame (OCCT).
+
+    Built as one shell whose faces share their vertices and edges (each planar polygon wound
+    round its outward normal), so nothing needs sewing."""
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid, \
+        BRepBuilderAPI_MakeVertex
     from OCP.BRepLib import BRepLib
-    from OCP.gp import gp_Pnt
-    from OCP.TopAbs import TopAbs_SHELL
+    from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
+    from OCP.TopoDS import TopoDS_Shell, TopoDS_Wire
 
     xs, ys, zs = fit["x"], fit["y"], fit["z"]
+    builder = BRep_Builder()
+    vertices: dict = {}
+    edges: dict = {}
 
-    def face(points):
-        poly = BRepBuilderAPI_MakePolygon()
-        for p in points:
-            poly.Add(gp_Pnt(*map(float, p)))
-        poly.Close()
-        return BRepBuilderAPI_MakeFace(poly.Wire(), True).Face()
+    def vertex(p: tuple):
+        if p not in vertices:
+            vertices[p] = BRepBuilderAPI_MakeVertex(gp_Pnt(*p)).Vertex()
+        return vertices[p]
+
+    def face(points: list, outward: tuple):
+        pts = [tuple(float(c) for c in q) for q in points]
+        arr = np.array(pts)
+        normal = np.cross(arr - arr.mean(axis=0), np.roll(arr, -1, axis=0) - arr.mean(axis=0)).sum(axis=0)
+        if normal @ np.asarray(outward, float) < 0:  # wind it round its outward normal
+            pts, normal = pts[::-1], -normal
+        wire = TopoDS_Wire()
+        builder.MakeWire(wire)
+        for a, b in zip(pts, pts[1:] + pts[:1]):
+            key = (a, b) if a < b else (b, a)
+            if key not in edges:
+                edges[key] = BRepBuilderAPI_MakeEdge(vertex(key[0]), vertex(key[1])).Edge()
+            builder.Add(wire, edges[key] if key[0] == a else edges[key].Reversed())
+        wire.Closed(True)
+        plane = gp_Pln(gp_Pnt(*pts[0]), gp_Dir(*(normal / np.linalg.norm(normal)).tolist()))
+        made = BRepBuilderAPI_MakeFace(plane, wire, True)
+        if not made.IsDone():
+            raise StageError("the triangulated underside of a holder does not close")
+        return made.Face()
 
     top = lambda i, j: (xs[i], ys[j], zs[i, j])  # noqa: E731
-    sew = BRepBuilderAPI_Sewing(1e-6)
+    up, down = (0.0, 0.0, 1.0), (0.0, 0.0, -1.0)
+    faces = []
     for i in range(len(xs) - 1):
         for j in range(len(ys) - 1):
-            sew.Add(face([top(i, j), top(i + 1, j), top(i + 1, j + 1)]))
-            sew.Add(face([top(i, j), top(i + 1, j + 1), top(i, j + 1)]))
+            faces.append(face([top(i, j), top(i + 1, j), top(i + 1, j + 1)], up))
+            faces.append(face([top(i, j), top(i + 1, j + 1), top(i, j + 1)], up))
     nx, ny = len(xs) - 1, len(ys) - 1
     for side in (0, 1):  # the four walls, each one planar polygon, and the bottom
         j = side * ny
-        sew.Add(face([top(i, j) for i in range(nx + 1)] + [(xs[-1], ys[j], bottom_z), (xs[0], ys[j], bottom_z)]))
+        faces.append(face([top(i, j) for i in range(nx + 1)] + [(xs[-1], ys[j], bottom_z), (xs[0], ys[j], bottom_z)],
+                          (0.0, 2.0 * side - 1.0, 0.0)))
         i = side * nx
-        sew.Add(face([top(i, j) for j in range(ny + 1)] + [(xs[i], ys[-1], bottom_z), (xs[i], ys[0], bottom_z)]))
-    sew.Add(face([(xs[0], ys[0], bottom_z), (xs[-1], ys[0], bottom_z), (xs[-1], ys[-1], bottom_z),
-                  (xs[0], ys[-1], bottom_z)]))
-    sew.Perform()
-    shells = subshapes(sew.SewedShape(), TopAbs_SHELL)
-    if len(shells) != 1 or sew.NbFreeEdges():
-        raise StageError("the triangulated underside of a holder does not close")
-    solid = BRepBuilderAPI_MakeSolid(shells[0]).Solid()
+        faces.append(face([top(i, j) for j in range(ny + 1)] + [(xs[i], ys[-1], bottom_z), (xs[i], ys[0], bottom_z)],
+                          (2.0 * side - 1.0, 0.0, 0.0)))
+    faces.append(face([(xs[0], ys[0], bottom_z), (xs[-1], ys[0], bottom_z), (xs[-1], ys[-1], bottom_z),
+                       (xs[0], ys[-1], bottom_z)], down))
+    shell = TopoDS_Shell()
+    builder.MakeShell(shell)
+    for f in faces:
+        builder.Add(shell, f)
+    shell.Closed(True)
+    solid = BRepBuilderAPI_MakeSolid(shell).Solid()
     if not BRepLib.OrientClosedSolid_s(solid):
         raise StageError("the triangulated underside of a holder does not bound a solid")
     return solid

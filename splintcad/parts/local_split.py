@@ -59,13 +59,14 @@ from OCP.BOPAlgo import BOPAlgo_Builder
 from OCP.BOPTools import BOPTools_AlgoTools3D
 from OCP.Bnd import Bnd_Box
 from OCP.BRep import BRep_Builder, BRep_Tool
-from OCP.BRepAdaptor import BRepAdaptor_Curve
+from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepClass3d import BRepClass3d_SolidClassifier
 from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
 from OCP.BRepTools import BRepTools_ReShape
+from OCP.GeomAbs import GeomAbs_Plane
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt, gp_Pnt2d
 from OCP.IntTools import IntTools_Context
 from OCP.TopAbs import (TopAbs_EDGE, TopAbs_FACE, TopAbs_FORWARD, TopAbs_IN, TopAbs_ON, TopAbs_OUT, TopAbs_REVERSED,
@@ -85,8 +86,9 @@ from ..errors import StageError
 BOX_TOLERANCE_MM = 0.05
 #: A classification point this close (mm) to another solid's boundary cannot be classified.
 CLASSIFY_TOLERANCE_MM = 1e-6
-#: Relative error bound of the volume integrals of the local faces and their pieces (adaptive).
-PIECE_REL_ERROR = 1e-4
+#: Relative error bound of the volume integrals of the curved local faces and their pieces (adaptive;
+#: planar ones by OCCT's fixed Gauss rule, which is exact to about 1e-10 mm^3 on them).
+PIECE_REL_ERROR = 1e-3
 #: The same for the lattice's faces when the B-rep builder did not measure them (most of the faces).
 FAR_REL_ERROR = 1e-3
 
@@ -165,11 +167,12 @@ def _inner_points(faces: Sequence[TopoDS_Shape], context: IntTools_Context) -> n
 
 def _face_volumes(faces: Sequence[TopoDS_Shape], rel_error: float | None) -> np.ndarray:
     """(n,) what each face adds to the volume of a solid it bounds (its cone to the origin), mm^3;
-    adaptive to ``rel_error``, or OCCT's fixed Gauss rule for None."""
+    adaptive to ``rel_error``, or OCCT's fixed Gauss rule for None and for every planar face (a
+    boundary integral of lines and conics there: as exact and twice as fast)."""
     origin = gp_Pnt(0.0, 0.0, 0.0)
     out = np.empty(len(faces))
     for k, f in enumerate(faces):
-        if rel_error is None:
+        if rel_error is None or BRepAdaptor_Surface(TopoDS.Face_s(f), False).GetType() == GeomAbs_Plane:
             out[k] = BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), origin).Mass()
         else:
             out[k] = BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), origin, rel_error).Mass()

@@ -209,9 +209,33 @@ def holder_templates(params: DesignParams, bar_radius_mm: float, **holder_kwargs
     if params.holder == "screw_block":
         common.setdefault("size", params.screw_size)
     if params.holder == "screw_block" and "countersink_side" not in holder_kwargs:
-        return {s: build(countersink_side=s, **common) for s in (+1, -1)}
+        one = build(countersink_side=+1, **common)
+        return {+1: one, -1: mirrored(one)}
     one = build(**common)
     return {+1: one, -1: one}
+
+
+def mirrored(holder: Any) -> Any:
+    """A template mirrored in its local plane y = 0 (the split plane): the screw block with its
+    countersink and nut trap swapped over, without building it again. Hole axes stay lines along
+    the same direction (a Y axis keeps pointing along +Y)."""
+    import build123d as bd
+
+    def flip(part):
+        if part is None:
+            return None
+        out = type(part)(part.mirror(bd.Plane.XZ).wrapped)
+        out.label = part.label
+        return out
+
+    def axis(a):
+        (x, y, z), (dx, dy, dz) = a
+        return (x, 0.0 - y, z), (dx, dy, dz)
+
+    y0, y1 = holder.y_extent_mm
+    return replace(holder, part=flip(holder.part), cutter=flip(holder.cutter),
+                   loose_parts=tuple(flip(p) for p in holder.loose_parts),
+                   hole_axes=tuple(axis(a) for a in holder.hole_axes), y_extent_mm=(-y1, -y0))
 
 
 def _y_sign(p: Placement, plane: SplitPlane) -> int:
