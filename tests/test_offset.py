@@ -119,3 +119,45 @@ def test_a_region_cropped_offset_is_the_whole_offset_between_its_planes():
     assert z.min() < -40.0 - off.CROP_MARGIN_MM and z.max() > 30.0 + off.CROP_MARGIN_MM
     assert np.abs(_distance(tube, cropped.vertices[(z > -40.0 - off.CROP_MARGIN_MM) & (z < 30 + off.CROP_MARGIN_MM)])
                   - 2.0).max() < 0.1
+
+
+def _noisy_ball(radius: float = 30.0, noise_mm: float = 0.1) -> trimesh.Trimesh:
+    """An icosphere with scanner-like noise on its vertices (grid distances that tie in many ways)."""
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    rng = np.random.default_rng(7)
+    v = np.asarray(ball.vertices) * (1 + noise_mm / radius * rng.standard_normal((len(ball.vertices), 1)))
+    return trimesh.Trimesh(v * [1.0, 0.8, 1.6], ball.faces, process=False)
+
+
+@pytest.mark.parametrize("cell", [1.0, 0.9025])
+def test_the_field_in_slabs_is_the_whole_grids_to_the_bit(cell):
+    """The distance field computed in slabs side by side (threads) gives the one-piece field's
+    marching-cubes mesh bit for bit, for a whole cell and a coarsened one; the slabs' transform
+    equals SciPy's on the whole grid wherever it is within reach, and exceeds the reach elsewhere."""
+    skin, _, _ = close_rims(_noisy_ball())
+    v, f = np.asarray(skin.vertices, float), np.asarray(skin.faces, np.int64)
+    whole = off.offset_field(v, f, 2.0, cell, slabs=1)
+    for slabs in (2, 3):
+        cut = off.offset_field(v, f, 2.0, cell, slabs=slabs)
+        for a, b in zip(whole, cut):
+            np.testing.assert_array_equal(a, b)
+    rng = np.random.default_rng(1)
+    unmarked = rng.random((90, 40, 50)) > 0.002
+    reach = 8 * cell
+    from scipy import ndimage
+
+    reference = ndimage.distance_transform_edt(unmarked, sampling=cell)
+    field, also = off._distance_field(unmarked, cell, reach, also=lambda: "done", slabs=2)
+    near = reference <= reach
+    np.testing.assert_array_equal(field[near], reference[near])
+    assert (field[~near] > reach).all() and also == "done"
+
+
+def test_the_offset_is_the_same_with_one_thread(monkeypatch):
+    """SPLINTCAD_WORKERS=1 runs the offset's side-by-side jobs one after the other: the same mesh."""
+    skin = _noisy_ball()
+    two, _ = offset_surface(skin, 2.0)
+    monkeypatch.setenv("SPLINTCAD_WORKERS", "1")
+    one, _ = offset_surface(skin, 2.0)
+    np.testing.assert_array_equal(one.vertices, two.vertices)
+    np.testing.assert_array_equal(one.faces, two.faces)

@@ -75,3 +75,35 @@ def test_a_sleeve_is_not_cut_through_thin_toes():
     axis = _axis(200.0)
     assert thick_from(axis, prof, DesignParams()) == pytest.approx(25.0)
     assert thick_from(axis, prof, DesignParams(spacing_mm=20.0)) == pytest.approx(40.0)
+
+
+def _open_cup() -> trimesh.Trimesh:
+    """A noisy ball of skin with its top cut off (an open rim, capped for the winding number)."""
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+    rng = np.random.default_rng(5)
+    v = np.asarray(ball.vertices) * (1 + 0.004 * rng.standard_normal((len(ball.vertices), 1)))
+    keep = v[ball.faces][:, :, 2].max(axis=1) < 18.0
+    return trimesh.Trimesh(v, ball.faces[keep], process=True)
+
+
+def test_distance_along_bars_is_the_pointwise_distance(monkeypatch):
+    """Signs carried along a bar from point to point equal the winding number at every point, for
+    bars in and out of an open scan (its cap), near the left-out faces of a cropped skin and across
+    the skin; the winding number is evaluated at a fraction of the points."""
+    cup = _open_cup()
+    assert not cup.is_watertight
+    rng = np.random.default_rng(2)
+    a = rng.uniform(-40, 40, (400, 3))
+    b = a + rng.normal(0.0, 12.0, (400, 3))
+    t = np.linspace(0.0, 1.0, 9)
+    pts = a[:, None] + t[None, :, None] * (b - a)[:, None]
+    # The whole skin, and one cropped to the faces near x <= 5 (the rest left out of the distance).
+    for near, share in ((None, 0.4), (np.array([[-30.0, -30.0, -30.0], [0.0, 30.0, 30.0]]), 0.9)):
+        sd = SkinDistance.of(cup, near, margin_mm=5.0)
+        expected = sd.distance(pts.reshape(-1, 3)).reshape(400, 9)
+        assert (expected < 0).any() and (expected > 0).any()
+        evaluated = []
+        sign = sd._sign
+        monkeypatch.setattr(sd, "_sign", lambda p: (evaluated.append(len(p)), sign(p))[1])
+        np.testing.assert_array_equal(sd.distance_along(pts), expected)
+        assert sum(evaluated) < share * pts.size / 3

@@ -23,6 +23,11 @@ both ends of such an edge are within one cell of the iso-surface). So:
    the iso-level in the outside are dropped;
 4. marching cubes on the cells whose corners lie on both sides.
 
+The skin samples, the distance transform (two slabs of the grid) and the fold
+test below run as two jobs side by side in threads (:mod:`splintcad.threads`):
+C++ calls that release Python's lock; the mesh does not depend on the number
+of threads.
+
 Region crop. The region (planned before the offset) lies between two planes;
 the skin farther than the offset + ``CROP_MARGIN_MM`` beyond them is left out
 (:func:`crop_to_slab`), so a leg-and-foot scan with a sleeve on the shin needs a
@@ -46,6 +51,7 @@ Deviations are measured against the capped skin.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import igl
@@ -57,6 +63,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import StageError
+from ..threads import run_all
 from .scan import boundary_components, fan_caps
 
 MEASURE_SAMPLES = 20_000
@@ -173,23 +180,97 @@ def field_cell_size(bounds: np.ndarray, offset_mm: float, cell_size_mm: float) -
     return cell, points(cell)
 
 
-def _skin_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
+def _skin_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float,
+                  ks: np.ndarray | None = None, with_vertices: bool = True) -> np.ndarray:
     """Points on the triangles, every point of the surface within ``spacing`` of one.
 
     Each triangle is cut into k x k similar ones (k = longest edge / spacing) and
-    their corners taken, grouped by k so that the work is vectorised.
+    their corners taken, grouped by k so that the work is vectorised. ``ks``: only
+    the groups of these k (default all); ``with_vertices``: the mesh's vertices too.
     """
     tri = vertices[faces]
-    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
-    k_of = np.maximum(1, np.ceil(longest / spacing).astype(np.int64))
-    out = [vertices]
-    for k in np.unique(k_of[k_of > 1]):
+    k_of = _subdivisions(tri, spacing)
+    out = [vertices] if with_vertices else [np.zeros((0, 3))]
+    for k in (np.unique(k_of[k_of > 1]) if ks is None else ks):
         i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
         inner = (i + j <= k) & ~((i + j == 0) | (i == k) | (j == k))  # triangle corners are vertices
         a, b = i[inner] / k, j[inner] / k
         w = np.column_stack([1 - a - b, a, b])
         out.append(np.einsum("mk,tkd->tmd", w, tri[k_of == k]).reshape(-1, 3))
     return np.vstack(out)
+
+
+def _subdivisions(tri: np.ndarray, spacing: float) -> np.ndarray:
+    """(m,) k per triangle of :func:`_skin_samples`: its longest edge over ``spacing``, rounded up."""
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    return np.maximum(1, np.ceil(longest / spacing).astype(np.int64))
+
+
+def _unmarked(vertices: np.ndarray, faces: np.ndarray, lo: np.ndarray, cell: float,
+              shape: tuple[int, ...]) -> np.ndarray:
+    """The grid points (bool, ``shape``) that no skin sample (:func:`_skin_samples` at half a cell)
+    rounds to. The samples are made in two shares of the subdivision groups side by side
+    (:func:`splintcad.threads.run_all`): each group's points are the same, and the marks a set."""
+    k_of = _subdivisions(vertices[faces], cell / 2)
+    ks, counts = np.unique(k_of[k_of > 1], return_counts=True)
+    work = counts * ((ks + 1) * (ks + 2) // 2)  # about the points of each group
+    share = np.zeros(len(ks), bool)  # greedy halves of the work, the largest groups first
+    load = [0, 0]
+    for g in np.argsort(-work, kind="stable"):
+        side = int(load[1] < load[0])
+        share[g] = bool(side)
+        load[side] += int(work[g])
+    top = np.array(shape) - 1
+
+    def marks(part: np.ndarray, with_vertices: bool) -> np.ndarray:
+        samples = _skin_samples(vertices, faces, cell / 2, ks=part, with_vertices=with_vertices)
+        ijk = np.clip(np.rint((samples - lo) / cell).astype(np.int64), 0, top)
+        return np.ravel_multi_index(tuple(ijk.T), shape)
+
+    unmarked = np.ones(shape, bool)
+    flat = unmarked.reshape(-1)
+    for found in run_all([lambda: marks(ks[~share], True), lambda: marks(ks[share], False)]):
+        flat[found] = False
+    return unmarked
+
+
+#: Grid slabs (along the longest axis) whose distance transforms are computed side by side.
+FIELD_SLABS = 2
+
+
+def _distance_field(unmarked: np.ndarray, cell: float, reach_mm: float, also: Callable[[], object] | None = None,
+                    slabs: int = FIELD_SLABS) -> tuple[np.ndarray, object]:
+    """SciPy's Euclidean distance transform of ``unmarked`` (mm, ``cell`` per grid step), exact
+    wherever it is at most ``reach_mm``; elsewhere above ``reach_mm`` (maybe not the whole grid's
+    value), and the result of ``also`` (run alongside).
+
+    The grid is cut into ``slabs`` slabs along its longest axis, each transformed with
+    ``reach_mm`` of grid either side (threads, :func:`splintcad.threads.run_all`): a point at most
+    ``reach_mm`` from its nearest mark has that mark within its widened slab, so its value is the
+    whole grid's (the same integer steps; a point farther away has no nearer mark in the slab).
+    """
+    axis = int(np.argmax(unmarked.shape))
+    n = unmarked.shape[axis]
+    pad = int(np.ceil(reach_mm / cell)) + 1
+    cuts = np.linspace(0, n, slabs + 1).round().astype(int)
+    if slabs <= 1 or n < slabs * 2 * pad:  # slabs that small would each transform nearly the whole grid
+        jobs = [lambda: ndimage.distance_transform_edt(unmarked, sampling=cell)]
+        field = None
+    else:
+        field = np.empty(unmarked.shape)
+
+        def slab(a: int, b: int) -> None:
+            lo, hi = max(0, a - pad), min(n, b + pad)
+            part = ndimage.distance_transform_edt(np.take(unmarked, np.arange(lo, hi), axis=axis), sampling=cell)
+            keep = [slice(None)] * unmarked.ndim
+            keep[axis] = slice(a - lo, b - lo)
+            into = [slice(None)] * unmarked.ndim
+            into[axis] = slice(a, b)
+            field[tuple(into)] = part[tuple(keep)]
+
+        jobs = [lambda a=a, b=b: slab(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+    results = run_all(jobs + ([also] if also is not None else []))
+    return (results[0] if field is None else field), (results[-1] if also is not None else None)
 
 
 def _border_connected(mask: np.ndarray) -> np.ndarray:
@@ -209,20 +290,22 @@ def _largest(mask: np.ndarray) -> np.ndarray:
 
 
 def offset_field(vertices: np.ndarray, faces: np.ndarray, offset_mm: float,
-                 cell: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """Marching-cubes mesh (vertices, faces) of the outer offset, and the exact-distance point count."""
+                 cell: float, slabs: int = FIELD_SLABS) -> tuple[np.ndarray, np.ndarray, int]:
+    """Marching-cubes mesh (vertices, faces) of the outer offset, and the exact-distance point count.
+
+    ``slabs``: the distance transform's slabs (:func:`_distance_field`); the mesh is the same for any.
+    """
     vertices = np.asarray(vertices, float)
     faces = np.asarray(faces, np.int64)
     lo = vertices.min(axis=0) - (offset_mm + 3 * cell)
     shape = tuple(int(n) for n in np.ceil((np.ptp(vertices, axis=0) + 2 * (offset_mm + 3 * cell)) / cell) + 1)
-    samples = _skin_samples(vertices, faces, cell / 2)
-    ijk = np.clip(np.rint((samples - lo) / cell).astype(np.int64), 0, np.array(shape) - 1)
-    unmarked = np.ones(shape, bool)
-    unmarked[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = False
-    field = ndimage.distance_transform_edt(unmarked, sampling=cell)
-    # Outside the skin: the unmarked points connected to the border.
-    outside = _border_connected(unmarked)
-    del unmarked, samples, ijk
+    unmarked = _unmarked(vertices, faces, lo, cell, shape)
+    # Exact up to well past every value used below (the band, the sides, the corners of the cells
+    # the iso-surface crosses: within about 2 tol + a cell diagonal of the offset); checked below.
+    reach = offset_mm + 6 * cell
+    # Outside the skin: the unmarked points connected to the border (labelled alongside).
+    field, outside = _distance_field(unmarked, cell, reach, also=lambda: _border_connected(unmarked), slabs=slabs)
+    del unmarked
     tol = cell / 2 + cell * np.sqrt(3) / 2
     band = np.flatnonzero(outside.reshape(-1) & (np.abs(field.reshape(-1) - offset_mm) <= cell + tol))
     points = lo + cell * np.column_stack(np.unravel_index(band, shape))
@@ -246,6 +329,8 @@ def offset_field(vertices: np.ndarray, faces: np.ndarray, offset_mm: float,
     corners = cells[:, None, :] + _CORNERS[None]
     flat_corner = np.ravel_multi_index(tuple(corners.reshape(-1, 3).T), shape)
     used, inverse = np.unique(flat_corner, return_inverse=True)
+    if slabs > 1 and np.any(flat[used] > reach):  # a corner beyond the slabs' exact reach: the whole grid
+        return offset_field(vertices, faces, offset_mm, cell, slabs=1)
     grid_points = lo + cell * np.column_stack(np.unravel_index(used, shape))
     mv, mf, _ = igl.marching_cubes(np.ascontiguousarray(flat[used]), grid_points,
                                    inverse.reshape(-1, 8).astype(np.int64), offset_mm)
@@ -304,12 +389,19 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
     if not mesh.is_watertight:
         raise StageError(f"offset surface is not closed ({pieces} pieces, {capped} open rims capped): "
                          f"the scan may have defects its repair did not mend; please report it with the scan")
-    if mesh.volume < 0:
+    if _signed_volume(mesh.vertices, mesh.faces) < 0:
         mesh.invert()
     report = measure_offset(closed, mesh, offset_mm, cell, crossing, planes if dropped else ())
     report = OffsetReport(**{**report.as_dict(), "open_rims": rims, "cap_faces": cap_faces,
                              "field_cells": cells, "exact_points": exact, "cropped_faces": dropped})
     return mesh, report
+
+
+def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume (mm^3) a closed mesh encloses, negative when it is wound inwards (its sign is all the
+    offset needs; trimesh's ``volume`` computes the whole inertia tensor for it)."""
+    tri = np.asarray(vertices, float)[np.asarray(faces)]
+    return float(np.einsum("ij,ij->", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))) / 6.0
 
 
 def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: float,
@@ -331,8 +423,11 @@ def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: floa
         return points[np.sort(rng.choice(len(points), MEASURE_SAMPLES, replace=False))]
 
     v, f = np.asarray(skin.vertices, float), np.asarray(skin.faces, np.int64)
-    dv = np.sqrt(igl.point_mesh_squared_distance(sample(np.asarray(mesh.vertices, float)), v, f)[0])
-    df = np.sqrt(igl.point_mesh_squared_distance(sample(np.asarray(mesh.triangles_center, float)), v, f)[0])
+    at_vertices = sample(np.asarray(mesh.vertices, float))
+    at_centres = sample(np.asarray(mesh.triangles_center, float))
+    # One tree for both sets (each point's distance is its own).
+    d = np.sqrt(igl.point_mesh_squared_distance(np.vstack([at_vertices, at_centres]), v, f)[0])
+    dv, df = d[:len(at_vertices)], d[len(at_vertices):]
     return OffsetReport(offset_mm=offset_mm, cell_size_mm=cell_size_mm, vertices=len(mesh.vertices),
                         faces=len(mesh.faces), vertex_deviation_max_mm=float(np.abs(dv - offset_mm).max()),
                         face_deviation_max_mm=float(np.abs(df - offset_mm).max()),
@@ -340,7 +435,7 @@ def measure_offset(skin: trimesh.Trimesh, mesh: trimesh.Trimesh, offset_mm: floa
                         self_intersecting_faces=self_intersecting)
 
 
-def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray, also: Callable[[], object] | None = None):
     """(m,) bool: the faces that intersect another face of the same mesh (MeshLab's test).
 
     MeshLab tests each candidate pair of faces in one order only, the later face
@@ -350,16 +445,27 @@ def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarr
     orders. The test is not symmetric for faces sharing a vertex, so the answer
     depended on what the process had run before. Asked for the faces in both
     orders and united, it is the both-ways answer whatever ran before.
+
+    The two orders are tested side by side (:func:`splintcad.threads.run_all`;
+    each in its own MeshSet, so the only state they share is that flag counter,
+    whose value the united answer does not depend on). ``also`` (a callable)
+    runs alongside; with it the result is ``(hit, also())``.
     """
     vertices = np.asarray(vertices, float)
     faces = np.asarray(faces, np.int32)
-    hit = np.zeros(len(faces), bool)
-    for order in (slice(None), slice(None, None, -1)):
+    orders = (slice(None), slice(None, None, -1))
+
+    def selected(order: slice) -> np.ndarray:
         ms = pymeshlab.MeshSet()
         ms.add_mesh(pymeshlab.Mesh(vertices, np.ascontiguousarray(faces[order])))
         ms.compute_selection_by_self_intersections_per_face()
-        hit[order] |= ms.current_mesh().face_selection_array()
-    return hit
+        return ms.current_mesh().face_selection_array()
+
+    found = run_all([lambda order=order: selected(order) for order in orders] + ([also] if also else []))
+    hit = np.zeros(len(faces), bool)
+    for order, sel in zip(orders, found):
+        hit[order] |= sel
+    return (hit, found[-1]) if also else hit
 
 
 def _unfold(vertices: np.ndarray, faces: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
@@ -376,8 +482,7 @@ def _unfold(vertices: np.ndarray, faces: np.ndarray, rounds: int = 10) -> tuple[
     of the time on a large offset."""
     v = np.asarray(vertices, float).copy()
     f = np.asarray(faces, np.int64)
-    hit = self_intersecting_faces(v, f)
-    reach = _Reach(v, f)
+    hit, reach = self_intersecting_faces(v, f, also=lambda: _Reach(v, f))
 
     def touching(vertex_mask: np.ndarray) -> np.ndarray:
         return vertex_mask[f].any(axis=1)

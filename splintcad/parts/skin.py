@@ -65,12 +65,28 @@ class SkinDistance:
         self._winding = igl.FastWindingNumberBVH()
         self._winding.init(np.ascontiguousarray(closed.vertices, dtype=np.float64),
                            np.ascontiguousarray(closed.faces, dtype=np.int64), 2)
+        # What the winding number sees besides the distance's faces (see distance_along): the caps,
+        # each within a ball round its apex, and the faces left out below, beyond a box.
+        cap = np.asarray(closed.faces)[len(faces):]
+        cv = np.asarray(closed.vertices, float)
+        apex = np.unique(cap[:, 2]) if len(cap) else np.zeros(0, np.int64)
+        reach = np.zeros(len(apex))
+        if len(cap):
+            spread = np.linalg.norm(cv[cap] - cv[cap[:, 2]][:, None, :], axis=2).max(axis=1)
+            np.maximum.at(reach, np.searchsorted(apex, cap[:, 2]), spread)
+        self._caps = (cv[apex], reach)
+        self._box = None
+        # A closed surface (every edge met as often in each direction) has a winding number that is
+        # constant off it; only then may a point take its neighbour's sign.
+        self._chains = _closed_chain(np.asarray(closed.faces, np.int64), len(cv))
         if near is not None and len(near):
             tri = np.asarray(skin.triangles, float)
             lo, hi = np.min(near, axis=0) - margin_mm, np.max(near, axis=0) + margin_mm
             keep = np.all((tri.max(axis=1) >= lo) & (tri.min(axis=1) <= hi), axis=1)
             if keep.any():
                 faces = faces[keep]
+                if not keep.all():
+                    self._box = (lo, hi)
         self._vertices = np.ascontiguousarray(skin.vertices, dtype=np.float64)
         self._faces = np.ascontiguousarray(faces)
         self._tree = igl.AABB()
@@ -94,6 +110,44 @@ class SkinDistance:
             return np.zeros(0)
         return self._sign(p) * self._unsigned(p)
 
+    def _free_radius(self, p: np.ndarray, unsigned: np.ndarray) -> np.ndarray:
+        """(n,) a radius round each point (mm) that no face of the winding number's mesh enters: its
+        distance to the skin's kept faces, the caps' balls, and the box beyond which faces were left out."""
+        if not self._chains:
+            return np.full(len(p), -np.inf)
+        r = unsigned.copy()
+        centres, reach = self._caps
+        for c, rc in zip(centres, reach):
+            np.minimum(r, np.linalg.norm(p - c, axis=1) - rc, out=r)
+        if self._box is not None:
+            lo, hi = self._box
+            np.minimum(r, np.minimum(p - lo, hi - p).min(axis=1), out=r)
+        return r
+
+    def distance_along(self, points: np.ndarray) -> np.ndarray:
+        """(k, s) signed distance (mm) of points along k polylines ((k, s, 3): bar centreline samples),
+        the same as :meth:`distance` of them all.
+
+        The winding number is evaluated only where a polyline may have crossed the skin: a point
+        takes the sign of the one before it when either lies within the other's free ball (a ball
+        round a point that no face of the winding number's mesh enters, :meth:`_free_radius`), as
+        the segment between them then crosses no face; along a bar clear of the skin that is its
+        first sample only.
+        """
+        pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64))
+        k, s = pts.shape[:2]
+        if not k * s:
+            return np.zeros((k, s))
+        flat = pts.reshape(-1, 3)
+        d = self._unsigned(flat)
+        free = self._free_radius(flat, d).reshape(k, s)
+        step = np.linalg.norm(np.diff(pts, axis=1), axis=2)
+        start = np.ones((k, s), bool)
+        start[:, 1:] = ~(np.maximum(free[:, :-1], free[:, 1:]) > step * (1 + 1e-9) + 1e-9)
+        start = start.reshape(-1)
+        sign = self._sign(np.ascontiguousarray(flat[start]))[np.cumsum(start) - 1]
+        return (sign * d).reshape(k, s)
+
     def query(self, points: np.ndarray, step_mm: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
         """(signed distance (n,), unit outward direction (n, 3)) of each point.
 
@@ -110,6 +164,12 @@ class SkinDistance:
         grad = (sign[:, None] * self._unsigned(shifted).reshape(-1, 3) - d[:, None]) / step_mm
         norm = np.linalg.norm(grad, axis=1, keepdims=True)
         return d, np.where(norm > 1e-9, grad / np.maximum(norm, 1e-300), 0.0)
+
+
+def _closed_chain(faces: np.ndarray, n: int) -> bool:
+    """Whether every edge of ``faces`` (over ``n`` vertices) is used as often in each direction."""
+    a, b = faces.ravel(), np.roll(faces, -1, axis=1).ravel()
+    return bool(np.array_equal(np.sort(a * n + b), np.sort(b * n + a)))
 
 
 def bar_samples(a: np.ndarray, b: np.ndarray, samples: int = BAR_SAMPLES) -> np.ndarray:
@@ -130,7 +190,7 @@ def lattice_clearance(skin: SkinDistance, nodes: np.ndarray, edges: np.ndarray, 
     br = np.broadcast_to(np.asarray(bar_radius, float), (len(edges),))
     nr = np.broadcast_to(np.asarray(node_radius, float), (len(nodes),))
     pts = bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples)
-    per_edge = skin.distance(pts.reshape(-1, 3)).reshape(len(edges), samples).min(axis=1) - br
+    per_edge = skin.distance_along(pts).min(axis=1) - br
     per_node = skin.distance(nodes) - nr
     return {"bars": float(per_edge.min()) if len(per_edge) else float("inf"),
             "nodes": float(per_node.min()) if len(per_node) else float("inf"),
@@ -191,7 +251,7 @@ def _bar_distances(skin: SkinDistance, nodes: np.ndarray, edges: np.ndarray, bar
                    samples: int) -> tuple[np.ndarray, np.ndarray]:
     """((k, samples) clearance of each bar's surface at its centreline samples, (k, samples, 3) the samples)."""
     pts = bar_samples(nodes[edges[:, 0]], nodes[edges[:, 1]], samples)
-    return skin.distance(pts.reshape(-1, 3)).reshape(len(edges), samples) - bar_radius[:, None], pts
+    return skin.distance_along(pts) - bar_radius[:, None], pts
 
 
 #: Directions round a bar (perpendicular to it) tried by :func:`_bar_directions`, besides the two it starts from.
