@@ -22,7 +22,7 @@ import uuid
 import zipfile
 from collections.abc import Mapping
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -788,6 +788,19 @@ class PartMesh:
                 "pinched_edges_flipped": self.pinches_flipped, "pinched_edges_split": self.pinches_split,
                 "refinements": self.refinements, "faces_filled": self.faces_filled,
                 "collapsed_triangles_dropped": self.collapsed_dropped}
+
+    def moved(self, offset_mm) -> PartMesh | None:
+        """This mesh translated by ``offset_mm`` (3,) mm, as an STL file there holds it: vertices at one
+        float32 position made one (:func:`merge_by_position`) and the triangles that leaves with a repeated
+        vertex dropped (counted in ``collapsed_dropped``). None when that leaves no closed 2-manifold
+        (float32 is coarse far from the origin): then the moved B-rep has to be meshed again."""
+        vertices, faces = merge_by_position(self.vertices + np.asarray(offset_mm, float), self.faces)
+        kept = faces[~_repeated_vertex(faces)]
+        closed, pinched = closed_surface(kept)
+        if not closed or pinched:
+            return None
+        return replace(self, vertices=vertices, faces=kept,
+                       collapsed_dropped=self.collapsed_dropped + len(faces) - len(kept))
 
 
 #: How often :func:`part_mesh` halves the deflection to get rid of open cracks, pinched edges or

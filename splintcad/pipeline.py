@@ -453,19 +453,14 @@ def to_file_frame(state: BuildState) -> None:
     state.scan.apply_translation(origin)
     if state.axis is not None:
         state.axis = replace(state.axis, origin=state.axis.origin + origin)
-    if state.solid is not None or state.splint is not None:
+    if state.solid is not None:
         from build123d import Location
 
-        def moved(part):
-            out = part.moved(Location(tuple(origin)))
-            out.label = part.label
-            return out
-
-        if state.solid is not None:
-            state.solid = replace(state.solid, part=moved(state.solid.part))
-        if state.splint is not None:
-            # Its tessellation cache holds unmoved meshes: start a new one.
-            state.splint = replace(state.splint, parts=tuple(moved(p) for p in state.splint.parts), _meshes={})
+        part = state.solid.part.moved(Location(tuple(origin)))
+        part.label = state.solid.part.label
+        state.solid = replace(state.solid, part=part)
+    if state.splint is not None:
+        state.splint = state.splint.moved(origin)  # its meshes move too: not made again
 
 
 def _summary(name: str, state: BuildState, facts: dict) -> str:

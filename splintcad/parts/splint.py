@@ -119,6 +119,21 @@ class Splint:
                 return p
         raise KeyError(f"no part {name!r}; parts are {[p.label for p in self.parts]}")
 
+    def moved(self, offset_mm) -> Splint:
+        """This splint with its parts translated by ``offset_mm`` (3,) mm, labels and colours kept; the
+        meshes already made move with them (:meth:`splintcad.export.PartMesh.moved`), the others are
+        made when asked for. Holders, plane and report stay where they were computed."""
+        from build123d import Location
+
+        offset = tuple(float(c) for c in offset_mm)
+        parts = []
+        for p in self.parts:
+            q = p.moved(Location(offset))
+            q.label = p.label
+            parts.append(q)
+        meshes = {key: m for key, m in ((k, m.moved(offset)) for k, m in self._meshes.items()) if m is not None}
+        return replace(self, parts=tuple(parts), _meshes=meshes)
+
     def to_cadquery(self):
         """A ``cq.Assembly`` named ``splint`` with children ``top`` and ``bottom``."""
         import cadquery as cq
