@@ -5,10 +5,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from OCP.BRep import BRep_Builder
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeSolid
+from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox
+from OCP.gp import gp_Pnt
+from OCP.TopAbs import TopAbs_FACE, TopAbs_VERTEX
+from OCP.TopExp import TopExp_Explorer
+from OCP.TopoDS import TopoDS, TopoDS_Shell
 
 from splintcad.brep.bars import DEFAULT_NODE_RADIUS_FACTOR, prepare_bars
 from splintcad.brep.mesh_check import mesh_union
+from splintcad.brep.occ import compound, solids_of, subshapes
 from splintcad.brep.solid import build_solid
+from splintcad.brep.workers import check_valid
 from splintcad.lattice.lattice import Lattice, read_lattice
 from splintcad.synthetic import cylinder_lattice
 
@@ -349,3 +359,35 @@ def _multi_node_clusters(bars) -> int:
     cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
     sizes = np.bincount(plan_clusters(bars, cut, tilt=tilt))
     return int((sizes > 1).sum())
+
+
+def _boxes(n: int, broken: int | None = None, open_shell: int | None = None):
+    """A compound of n unit boxes side by side (mm); box ``broken`` with a vertex moved 0.5 mm off its
+    edges, box ``open_shell`` without its top face."""
+    solids, builder = [], BRep_Builder()
+    for i in range(n):
+        box = BRepPrimAPI_MakeBox(gp_Pnt(2.0 * i, 0.0, 0.0), 1.0, 1.0, 1.0).Solid()
+        if i == broken:
+            v = TopoDS.Vertex_s(TopExp_Explorer(box, TopAbs_VERTEX).Current())
+            builder.UpdateVertex(v, gp_Pnt(2.0 * i - 0.5, -0.5, -0.5), 1e-7)
+        if i == open_shell:
+            shell = TopoDS_Shell()
+            builder.MakeShell(shell)
+            for f in subshapes(box, TopAbs_FACE)[:-1]:
+                builder.Add(shell, f)
+            box = BRepBuilderAPI_MakeSolid(shell).Solid()
+        solids.append(box)
+    return compound(solids)
+
+
+@pytest.mark.parametrize("case", [{}, {"broken": 0}, {"broken": 5}, {"open_shell": 3}])
+def test_validity_checked_in_parts_is_brepchecks_verdict(case):
+    """``check_valid`` deals the faces to worker processes and checks shells and solids itself: its
+    verdict is BRepCheck_Analyzer's on the whole, wherever the fault lies (a run of faces checked
+    here or in a worker, a shell that is not closed)."""
+    shape = _boxes(6, **case)
+    want = bool(BRepCheck_Analyzer(shape, True).IsValid())
+    assert want == (not case)
+    for workers in (1, 2, 3):
+        assert check_valid(shape, workers) == want
+    assert check_valid(solids_of(shape)[0], 2) == bool(BRepCheck_Analyzer(solids_of(shape)[0], True).IsValid())

@@ -39,9 +39,9 @@ from ..lattice.lattice import Lattice
 from .bars import BarSet, prepare_bars
 from .hubs import HubsResult, fuse_hubs
 from .mesh_check import VOLUME_TOLERANCE
-from .occ import is_valid, solids_of
+from .occ import solids_of
 from .tree import TreeResult, fuse_tree
-from .workers import default_workers
+from .workers import check_valid, default_workers
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,8 +168,10 @@ def build_solid(
         try:
             result = route(bars)
             shape, vol, mv, mesh_parts = result.shape, result.volume_mm3, result.mesh_volume_mm3, result.mesh_pieces
-            if not is_valid(shape):
+            checked = time.perf_counter()
+            if not check_valid(shape, workers):
                 raise StageError("BRepCheck_Analyzer: the fused solid is not valid")
+            checked = round(time.perf_counter() - checked, 2)
             solids = len(solids_of(shape))
             # Bars of non-adjacent nodes may overlap (thin triangles), so the
             # mesh union's pieces, not the graph's components, say how many
@@ -186,5 +188,5 @@ def build_solid(
         part = Part(shape)
         part.label = "splint"
         return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, label, tuple(failures),
-                           result.timing, getattr(result, "face_volumes", None))
+                           {**result.timing, "check_s": checked}, getattr(result, "face_volumes", None))
     raise StageError("could not fuse the lattice into a valid solid:\n  " + "\n  ".join(failures))

@@ -12,10 +12,17 @@ import multiprocessing
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+import numpy as np
+from OCP.BRepCheck import BRepCheck_Analyzer, BRepCheck_NoError, BRepCheck_Shell, BRepCheck_Solid
+from OCP.TopAbs import TopAbs_COMPOUND, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID
+from OCP.TopoDS import TopoDS, TopoDS_Iterator, TopoDS_Shape
 
 from ..guard import aborting, worker_init
 from .bars import BarSet
 from .mesh_check import CHECK_SEGMENTS, mesh_union_manifold
+from .occ import compound, subshapes
 
 _BARS: BarSet | None = None  # the bars, installed once per worker process
 
@@ -119,3 +126,100 @@ def mesh_union_volume() -> tuple[float, int]:
     """(volume mm^3, connected components) of the mesh union of all the worker's bars."""
     mesh = mesh_union_manifold(current_bars(), segments=CHECK_SEGMENTS)
     return mesh.volume(), len(mesh.decompose())
+
+
+_TO_CHECK: dict[int, list] = {}
+"""Per :func:`check_valid` call, the faces to check: forked workers inherit them (nothing is sent)."""
+
+
+def _children(shape: TopoDS_Shape) -> list:
+    it, out = TopoDS_Iterator(shape), []
+    while it.More():
+        out.append(it.Value())
+        it.Next()
+    return out
+
+
+def _solids_by_levels(shape: TopoDS_Shape) -> list | None:
+    """The solids of a compound whose children are solids made of shells made of faces (what the
+    B-rep routes give), each with its shells; None for any other structure."""
+    if shape.ShapeType() != TopAbs_COMPOUND:
+        return None
+    out = []
+    for solid in _children(shape):
+        shells = _children(solid) if solid.ShapeType() == TopAbs_SOLID else []
+        if not shells or any(s.ShapeType() != TopAbs_SHELL or
+                             any(f.ShapeType() != TopAbs_FACE for f in _children(s)) for s in shells):
+            return None
+        out.append((TopoDS.Solid_s(solid), [TopoDS.Shell_s(s) for s in shells]))
+    return out
+
+
+def _no_error(statuses) -> bool:
+    return all(s == BRepCheck_NoError for s in statuses)
+
+
+def faces_valid(faces) -> bool:
+    """BRepCheck of ``faces`` with their wires, edges and vertices (geometric controls, one thread)."""
+    return bool(BRepCheck_Analyzer(compound(faces), True, False).IsValid())
+
+
+def _check_chunk(token: int, start: int, stop: int) -> bool:
+    return faces_valid(_TO_CHECK[token][start:stop])
+
+
+def check_valid(shape: TopoDS_Shape, workers: int = 1) -> bool:
+    """``BRepCheck_Analyzer``'s verdict on ``shape`` (geometric controls on), its faces checked in
+    ``workers`` processes side by side.
+
+    OCCT's own parallel mode builds every sub-shape's result (where the geometric
+    checks run) in one thread, so it is no faster. A face's checks (its wires,
+    its edges in its context and against all their curves, its vertices) do
+    not depend on the other faces, so the faces are dealt in ``workers`` runs of
+    OCCT's order, one checked here and the others in forked processes; the shells
+    (connected, closed, oriented in their solid) and solids are checked here as
+    the analyzer checks them. Together that is every check the analyzer makes
+    of the whole shape. A shape other than a compound of solids of shells of
+    faces, one worker, or no worker to be had, is checked here in one go.
+    """
+    levels = _solids_by_levels(shape) if workers > 1 else None
+    if levels is None:
+        return bool(BRepCheck_Analyzer(shape, True, False).IsValid())
+    for solid, shells in levels:
+        if not _no_error(BRepCheck_Solid(solid).Status()):
+            return False
+        for shell in shells:
+            check = BRepCheck_Shell(shell)
+            if not _no_error(check.Status()):
+                return False
+            check.InContext(solid)
+            if not _no_error(check.StatusOnShape(solid)):
+                return False
+    faces = subshapes(shape, TopAbs_FACE)
+    bounds = np.linspace(0, len(faces), min(workers, max(len(faces), 1)) + 1).round().astype(int).tolist()
+    runs = list(zip(bounds[:-1], bounds[1:]))
+    token = id(faces)
+    _TO_CHECK[token] = faces  # before the pool forks
+    pool, futures = None, []
+    try:
+        if len(runs) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            try:
+                pool = fork_pool(len(runs) - 1)
+                futures = [pool.submit(_check_chunk, token, a, b) for a, b in runs[1:]]
+            except Exception:  # no workers here (a daemon process may not start any): all here
+                futures = []
+        ok = faces_valid(faces[runs[0][0]:runs[0][1]])
+        done = 1
+        try:
+            for future in futures:
+                ok = future.result() and ok
+                done += 1
+        except BrokenProcessPool:
+            pass  # a worker died (out of memory, say): what it had is checked here
+        for a, b in runs[done:]:
+            ok = faces_valid(faces[a:b]) and ok
+        return ok
+    finally:
+        if pool is not None:
+            pool.shutdown()
+        _TO_CHECK.pop(token, None)
