@@ -37,6 +37,25 @@ def test_pictures_are_deterministic_and_sized():
     assert png_size(holes) == (700, 400)
 
 
+def test_preview_with_its_side_view_drawn_in_a_worker_is_the_same_picture():
+    """PreviewJob draws the side view in a forked process: the same bytes as drawing both here, also
+    when the job is closed before its picture is asked for (then both are drawn here)."""
+    from splintcad.analysis import pictures
+    from tube_lattice import tube
+
+    _, axis, skin = tube(nu=14, nv=9, radius=25.0)
+    parts = {"top": trimesh.creation.icosphere(3, 12.0), "bottom": trimesh.creation.box((20.0, 30.0, 10.0))}
+    parts["bottom"].apply_translation((0.0, 0.0, -15.0))
+    here = pictures.preview_png(skin, parts, axis.direction, axis.v, "parts")
+    job = pictures.PreviewJob(skin, parts, axis.direction, axis.v, "parts", workers=2)
+    assert job._future is not None  # the side view is drawn in a worker
+    assert job.png() == here
+    closed = pictures.PreviewJob(skin, parts, axis.direction, axis.v, "parts", workers=2)
+    closed.close()
+    assert closed.png() == here
+    assert png_size(here) == (1200, 480)
+
+
 def test_raster_paints_the_nearest_triangle_in_front():
     """Two overlapping triangles: where both cover a pixel the nearer one's colour shows (whatever
     their order), elsewhere each its own, and outside them the image is transparent."""

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import io
 import math
+import multiprocessing
+from concurrent.futures.process import BrokenProcessPool
 
 import matplotlib
 
@@ -26,6 +28,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
+
+from ..brep.workers import default_workers, fork_pool  # noqa: E402
 
 DPI = 100
 SKIN = np.array([0.82, 0.80, 0.78])
@@ -74,27 +78,81 @@ RASTER_WIDTH_PX = 600
 
 def preview_png(skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "") -> bytes:
     """The parts (``{name: trimesh}``) on the skin (trimesh or None), dorsal and side views."""
-    bases = view_bases(axis, dorsal)
-    fig, axes = _two_views((0.10, 0.80))
-    meshes = ([(skin.vertices, skin.faces, SKIN)] if skin is not None else []) + \
-             [(m.vertices, m.faces, PART_COLOURS.get(k, np.array([0.5, 0.7, 0.4]))) for k, m in parts.items()]
-    # one depth test over all meshes together, so parts hide the skin behind them
-    verts = np.vstack([np.asarray(v, float) for v, _, _ in meshes])
-    offsets = np.cumsum([0] + [len(v) for v, _, _ in meshes])
-    faces = np.vstack([np.asarray(f) + o for (_, f, _), o in zip(meshes, offsets)])
-    colours = np.vstack([np.repeat(c[None, :], len(f), axis=0) for _, f, c in meshes])
-    part_pts = np.vstack([np.asarray(m.vertices) for m in parts.values()]) if parts else verts
-    for ax, (name, basis) in zip(axes, bases.items()):
-        lo, hi = _limits(part_pts @ basis[:2].T)
-        _draw_colours(ax, verts, faces, basis, colours, lo, hi)
-        _finish(ax, np.stack([lo, hi]), name, pad=0.0)
-    fig.suptitle(title or "parts on the skin", fontsize=11)
-    for label, c in PART_COLOURS.items():
-        if label in parts:
-            axes[1].plot([], [], "s", color=c, label=label)
-    if parts:
-        axes[1].legend(loc="upper right", fontsize=8)
-    return _png(fig)
+    job = PreviewJob(skin, parts, axis, dorsal, title, workers=1)
+    return job.png()
+
+
+_VIEWS: dict[int, tuple] = {}
+"""Per :class:`PreviewJob`, what its views are drawn from: forked workers inherit it (nothing is sent)."""
+
+
+def _view_image(token: int, k: int) -> np.ndarray:
+    vertices, faces, colours, views = _VIEWS[token]
+    _, basis, lo, hi = views[k]
+    return _shaded_image(vertices, faces, basis, colours, lo, hi)
+
+
+class PreviewJob:
+    """:func:`preview_png`, its side view's image drawn in a forked worker process (with ``workers``
+    above 1; default :func:`splintcad.brep.workers.default_workers`) while the caller goes on;
+    :meth:`png` draws the dorsal view here and makes the figure. The images are the same either
+    way; with one worker, no fork or a worker that died, both are drawn here."""
+
+    def __init__(self, skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "",
+                 workers: int | None = None):
+        self.parts, self.title = parts, title
+        meshes = ([(skin.vertices, skin.faces, SKIN)] if skin is not None else []) + \
+                 [(m.vertices, m.faces, PART_COLOURS.get(k, np.array([0.5, 0.7, 0.4]))) for k, m in parts.items()]
+        # one depth test over all meshes together, so parts hide the skin behind them
+        verts = np.vstack([np.asarray(v, float) for v, _, _ in meshes])
+        offsets = np.cumsum([0] + [len(v) for v, _, _ in meshes])
+        faces = np.vstack([np.asarray(f) + o for (_, f, _), o in zip(meshes, offsets)])
+        colours = np.vstack([np.repeat(c[None, :], len(f), axis=0) for _, f, c in meshes])
+        part_pts = np.vstack([np.asarray(m.vertices) for m in parts.values()]) if parts else verts
+        views = [(name, basis, *_limits(part_pts @ basis[:2].T)) for name, basis in view_bases(axis, dorsal).items()]
+        self._scene = (verts, faces, colours, views)
+        self._token, self._pool, self._future = id(self), None, None
+        workers = default_workers() if workers is None else int(workers)
+        if workers > 1 and len(views) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            _VIEWS[self._token] = self._scene  # before the first submit: the worker forks then
+            try:
+                self._pool = fork_pool(1)
+                self._future = self._pool.submit(_view_image, self._token, len(views) - 1)
+            except Exception:  # no worker to be had (a daemon process may not start any): all here
+                self.close()
+
+    def close(self) -> None:
+        """End the worker (also when the picture is not wanted any more)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool, self._future = None, None
+        _VIEWS.pop(self._token, None)
+
+    def png(self) -> bytes:
+        """The PNG bytes of the preview."""
+        verts, faces, colours, views = self._scene
+        try:
+            images = [_shaded_image(verts, faces, basis, colours, lo, hi) for _, basis, lo, hi in
+                      (views if self._future is None else views[:-1])]
+            if self._future is not None:
+                try:
+                    images.append(self._future.result())
+                except BrokenProcessPool:  # the worker died (out of memory, say): draw it here
+                    _, basis, lo, hi = views[-1]
+                    images.append(_shaded_image(verts, faces, basis, colours, lo, hi))
+        finally:
+            self.close()
+        fig, axes = _two_views((0.10, 0.80))
+        for ax, (name, _, lo, hi), image in zip(axes, views, images):
+            _show(ax, image, lo, hi)
+            _finish(ax, np.stack([lo, hi]), name, pad=0.0)
+        fig.suptitle(self.title or "parts on the skin", fontsize=11)
+        for label, c in PART_COLOURS.items():
+            if label in self.parts:
+                axes[1].plot([], [], "s", color=c, label=label)
+        if self.parts:
+            axes[1].legend(loc="upper right", fontsize=8)
+        return _png(fig)
 
 
 def _limits(points2d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -104,15 +162,20 @@ def _limits(points2d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo - pad, hi + pad
 
 
-def _draw_colours(ax, vertices, faces, basis, colours, lo, hi) -> None:
-    """The triangles seen along ``basis``, flat-shaded by their slant, as one image over lo..hi (mm)."""
+def _shaded_image(vertices, faces, basis, colours, lo, hi) -> np.ndarray:
+    """The RGBA image (:func:`raster`) of the triangles seen along ``basis``, flat-shaded by their
+    slant, over lo..hi (mm)."""
     p = vertices @ basis.T
     tri = p[faces]
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(normals, axis=1)
     ok = (normals[:, 2] > 0) & (norm > 0)  # closed, outward-wound meshes: only faces towards the viewer show
     shade = (0.35 + 0.65 * normals[ok, 2] / norm[ok])[:, None] * colours[ok]
-    image = raster(p, faces[ok], shade, lo, hi)
+    return raster(p, faces[ok], shade, lo, hi)
+
+
+def _show(ax, image: np.ndarray, lo, hi) -> None:
+    """An image of :func:`_shaded_image` drawn on ``ax`` over lo..hi (mm)."""
     top = lo[1] + image.shape[0] * (hi[0] - lo[0]) / image.shape[1]
     ax.imshow(image, extent=(lo[0], hi[0], lo[1], top), origin="lower", interpolation="antialiased")
 

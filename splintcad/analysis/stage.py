@@ -87,7 +87,6 @@ def _analyse(state, jobs) -> dict:
     strength = analyse_strength(lattice, radii, Material(), settings, state.axis.direction, dorsal, links,
                                 keep_going=True)
     vent = ventilation(lattice, p.bar_radius_mm)
-    bed = Bed(p.bed_x_mm, p.bed_y_mm, p.bed_z_mm)
     bending = strength.cases.get("bending")
     pngs = {}
     if bending is not None:
@@ -96,20 +95,29 @@ def _analyse(state, jobs) -> dict:
                                                  bending.loaded_nodes, bending.support_nodes,
                                                  f"bar stress under bending at {p.design_load_n:g} N")
     pngs["holes.png"] = pictures.holes_png(vent.bin_edges_mm, vent.histogram, vent.closed_holes)
-    if splint is not None:
-        splint.adopt_meshes(jobs)
-        meshes = part_meshes(splint)
-        downs = {"top": -splint.plane.normal, "bottom": splint.plane.normal}
-        printing = print_plan(meshes, downs, bed, p.density_g_cm3, p.cost_per_kg, use_slicer=p.slicer == "auto")
-    else:
-        meshes, printing = {}, None
-    pngs = {"preview.png": pictures.preview_png(state.scan, meshes, state.axis.direction, dorsal,
-                                                "parts on the skin" if meshes else "skin"), **pngs}
     facts = getattr(state, "facts", {}) or {}
     target = facts.get("target")
     if target and target.get("table"):
         pngs["tradeoff.png"] = pictures.tradeoff_png(target["table"], target.get("chosen"), target["targets"])
-    sections = {"parameters": p.as_dict(), "landmarks": _landmarks(facts), "measures": measure(lattice).as_dict(),
+    measures = measure(lattice).as_dict()
+    if splint is not None:
+        splint.adopt_meshes(jobs)
+        meshes = part_meshes(splint)
+    else:
+        meshes = {}
+    # The preview's side view is drawn in a worker process while the print plan is made here.
+    preview = pictures.PreviewJob(state.scan, meshes, state.axis.direction, dorsal,
+                                  "parts on the skin" if meshes else "skin")
+    try:
+        printing = None
+        if splint is not None:
+            downs = {"top": -splint.plane.normal, "bottom": splint.plane.normal}
+            bed = Bed(p.bed_x_mm, p.bed_y_mm, p.bed_z_mm)
+            printing = print_plan(meshes, downs, bed, p.density_g_cm3, p.cost_per_kg, use_slicer=p.slicer == "auto")
+        pngs = {"preview.png": preview.png(), **pngs}
+    finally:
+        preview.close()
+    sections = {"parameters": p.as_dict(), "landmarks": _landmarks(facts), "measures": measures,
                 "strength": strength.as_dict(), "ventilation": vent.as_dict(), "printing": printing,
                 "target": target}
     page = report_html(f"splintcad report: {Path(state.source).name}", sections, pngs)
