@@ -357,3 +357,27 @@ def test_the_local_split_in_two_jobs_is_the_one_fuse(tube_splint, monkeypatch):
     monkeypatch.setenv(WORKERS_ENV, "1")
     again = fused(2)
     assert [to_binary(again.top), to_binary(again.bottom)] == [to_binary(two.top), to_binary(two.bottom)]
+
+
+def test_merge_rechecks_a_jobs_faces_where_another_job_raised_a_tolerance():
+    """A job's faces that got the parent's own edges back are checked again only when one of those
+    edges or vertices is now more tolerant than the job checked it at; then a bad face is caught."""
+    import build123d as bd
+    from OCP.BRep import BRep_Builder, BRep_Tool
+    from OCP.Geom import Geom_Line
+    from OCP.gp import gp_Dir, gp_Pnt
+    from OCP.TopAbs import TopAbs_EDGE
+
+    from splintcad.brep.occ import subshapes
+    from splintcad.parts.local_split import LocalSplitError, _recheck
+
+    face = bd.Box(10, 10, 10).faces()[0].wrapped
+    edge = subshapes(face, TopAbs_EDGE)[0]
+    tol = BRep_Tool.Tolerance_s(edge)
+    builder = BRep_Builder()
+    builder.UpdateEdge(edge, Geom_Line(gp_Pnt(3.0, 3.0, 3.0), gp_Dir(1, 1, 1)), tol)  # its 3D curve off its face
+    assert not is_valid(face)
+    _recheck([(None, [face], [(edge, tol)])])  # as the job checked it: not again
+    builder.UpdateEdge(edge, 2 * tol)  # another job raised it
+    with pytest.raises(LocalSplitError, match="edges put back"):
+        _recheck([(None, [face], [(edge, tol)])])

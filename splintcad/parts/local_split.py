@@ -628,16 +628,19 @@ def _split_job(k: int) -> tuple:
     return ("ok",) + _job_out(kept, job["edges"], job["vertices"])
 
 
-def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape, vertices: TopTools_IndexedMapOfShape) -> _Kept:
+def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape,
+            vertices: TopTools_IndexedMapOfShape) -> tuple[_Kept, list, list]:
     """The parent's :class:`_Kept` of a job's result: its faces read back, with this process's own edges
-    and vertices of the local faces in place of their copies (their tolerances raised to the job's)."""
+    and vertices of the local faces in place of their copies (their tolerances raised to the job's);
+    with the faces that got own edges or vertices, and each own edge and vertex with the tolerance the
+    job checked them at (see :func:`_recheck`)."""
     if out[0] == "error":
         raise LocalSplitError(out[1], out[2])
     _, data, links, meta = out
     comp = from_binary(data)
     reshape, builder = BRepTools_ReShape(), BRep_Builder()
     copies = TopTools_IndexedMapOfShape()  # the copies of own edges, and the own edge of each
-    owners = []
+    owners, seen = [], []
     for (kind, known), rows in zip(((TopAbs_EDGE, edges), (TopAbs_VERTEX, vertices)), links):
         here = TopTools_IndexedMapOfShape()
         TopExp.MapShapes_s(comp, kind, here)
@@ -648,10 +651,12 @@ def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape, vertices: TopTools_In
                 edge = TopoDS.Edge_s(own)
                 copies.Add(copy)
                 owners.append(edge)
+                seen.append((edge, tol))
                 if tol > BRep_Tool.Tolerance_s(edge):
                     builder.UpdateEdge(edge, tol)
             else:
                 vertex = TopoDS.Vertex_s(own)
+                seen.append((vertex, tol))
                 if tol > BRep_Tool.Tolerance_s(vertex):
                     builder.UpdateVertex(vertex, tol)
     # An own edge needs its curve on each new face's surface (a copy read back: another handle).
@@ -673,12 +678,20 @@ def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape, vertices: TopTools_In
                     builder.UpdateEdge(own, curve, face, tol)
     copied = _children(comp)
     faces = [TopoDS.Face_s(f) for f in _children(reshape.Apply(comp))]
-    # The job checked its faces; those given own edges or vertices are new shapes: checked again.
     changed = [f for f, c in zip(faces, copied) if not f.IsSame(c)]
-    if changed and not BRepCheck_Analyzer(compound(changed), True, False).IsValid():
-        raise LocalSplitError("local split: BRepCheck finds a split face invalid with its edges put back")
     a, b = meta.pieces, meta.pieces + meta.caps[0]
-    return replace(meta, pieces=faces[:a], caps=[faces[a:b], faces[b:]])
+    return replace(meta, pieces=faces[:a], caps=[faces[a:b], faces[b:]]), changed, seen
+
+
+def _recheck(merged: list[tuple[_Kept, list, list]]) -> None:
+    """BRepCheck again the faces of each job that got own edges or vertices, where one of those is now
+    more tolerant than the job checked it at (another job raised it). Elsewhere such a face is what the
+    job checked: the own edges and vertices are the ones the forked job's faces had (its copies of them
+    exact, read back from binary BRep), with the same curves on the same surfaces and tolerances."""
+    for _, changed, seen in merged:
+        raised = any(BRep_Tool.Tolerance_s(own) > tol for own, tol in seen)
+        if changed and raised and not BRepCheck_Analyzer(compound(changed), True, False).IsValid():
+            raise LocalSplitError("local split: BRepCheck finds a split face invalid with its edges put back")
 
 
 def _children(shape: TopoDS_Shape) -> list:
@@ -776,7 +789,9 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
             _JOB = None
         times["jobs"] = time.perf_counter() - t
         t = time.perf_counter()
-        kept = [_job_in(out, edges, vertices) for out in outs]
+        merged = [_job_in(out, edges, vertices) for out in outs]
+        _recheck(merged)
+        kept = [k for k, _, _ in merged]
         times["merge"] = time.perf_counter() - t
     for k in kept:
         for name, v in k.seconds.items():
