@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
-import numpy as np
+from types import SimpleNamespace
 
+import numpy as np
+from scipy.spatial import cKDTree
+
+from splintcad.lattice.lattice import Lattice
 from splintcad.lattice.measure import measure
 from splintcad.lattice.rim import closed_holes, rim_band
+from splintcad.mesh.trim import thumb_field, thumb_gap_mm
 from splintcad.synthetic import cylinder_lattice
 
 
@@ -62,3 +67,31 @@ def test_unoptimised_drafts_keep_every_hole_open_with_rim_bars(example_draft_sta
     for state, _ in (example_draft_state, wrist_draft_state):
         band = rim_band(state.draft, p.rim_bar_radius, p.node_radius_factor, p.node_radius_mm)
         assert band.facts["closed_holes_with_rim_bars"] == 0 == closed_holes(band.lattice, band.bar_radii)
+
+
+def test_thumb_gap_and_field_equal_the_full_nearest_point_search():
+    """The thumb's gap and cut field search the thumb's skin only as far as can matter: the same
+    values as the nearest point among all of it, near the thumb and (the gap's fallback) far away."""
+    rng = np.random.default_rng(4)
+    skin = rng.normal(0.0, 6.0, (2000, 3)) * [1.0, 1.0, 3.0]
+    plan = SimpleNamespace(thumb_skin=skin, thumb_skin_mm=5.0, thumb_tube_mm=12.0,
+                           thumb_segment=(np.array([0.0, 0.0, -20.0]), np.array([0.0, 0.0, 20.0])))
+    tree = cKDTree(skin)
+    for shift in (15.0, 120.0):  # bars beside the thumb, and all beyond the first search
+        v = rng.uniform(-30, 30, (60, 3)) + [shift, 0.0, 0.0]
+        faces = np.array([[i, i + 1, i + 2] for i in range(0, 57, 3)])
+        lattice = Lattice(v, faces)
+        radii = np.full(len(lattice.edges), 2.0)
+        a, b = v[lattice.edges[:, 0]], v[lattice.edges[:, 1]]
+        n = int(np.ceil(np.linalg.norm(b - a, axis=1).max() / 0.5)) + 1
+        s = np.linspace(0.0, 1.0, n)
+        d, _ = tree.query((a[:, None] + s[None, :, None] * (b - a)[:, None]).reshape(-1, 3))
+        assert thumb_gap_mm(lattice, radii, plan) == float((d.reshape(len(a), n).min(axis=1) - radii).min())
+    points = rng.uniform(-60, 60, (3000, 3))
+    axis_v = plan.thumb_segment[1] - plan.thumb_segment[0]
+    t = np.clip((points - plan.thumb_segment[0]) @ axis_v / (axis_v @ axis_v), 0.0, 1.0)
+    tube = np.linalg.norm(points - (plan.thumb_segment[0] + t[:, None] * axis_v), axis=1) - plan.thumb_tube_mm
+    near = tube < plan.thumb_skin_mm + 20.0
+    expected = tube.copy()
+    expected[near] = np.minimum(tube[near], tree.query(points[near])[0] - plan.thumb_skin_mm)
+    np.testing.assert_array_equal(thumb_field(points, plan), expected)

@@ -57,9 +57,18 @@ class Surface:
         tree.init(vertices, faces)
         return tree, vertices, faces
 
+    @cached_property
+    def boundary_loops(self) -> tuple[np.ndarray, ...]:
+        """The surface's rim loops (:attr:`Lattice.boundary_loops` of its triangles), made once: the
+        optimiser and the rim band both follow the cut curves of the same patch."""
+        loops = Lattice(self.vertices, self.faces).boundary_loops
+        for loop in loops:
+            loop.flags.writeable = False
+        return loops
+
     def __getstate__(self) -> dict:
-        # The tree and the trimesh are caches: rebuilt on demand after unpickling.
-        return {k: v for k, v in self.__dict__.items() if k not in ("_tree", "mesh")}
+        # The tree, the trimesh and the loops are caches: rebuilt on demand after unpickling.
+        return {k: v for k, v in self.__dict__.items() if k not in ("_tree", "mesh", "boundary_loops")}
 
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(unsigned distance mm, index of the closest face, closest point on it mm) of each point

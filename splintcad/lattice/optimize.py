@@ -406,7 +406,7 @@ class _Constraint:
         vn = np.stack([np.bincount(support.faces.ravel(), np.repeat(fn[:, c], 3), len(support.vertices))
                        for c in range(3)], 1)
         self.vnormal = _unit(vn)
-        loops = Lattice(support.vertices, support.faces).boundary_loops
+        loops = support.boundary_loops
         self.n_loops = len(loops)
         self.rim = None
         if loops:

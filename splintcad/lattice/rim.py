@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import igl
 import numpy as np
 import trimesh
 
@@ -79,11 +78,10 @@ def rim_band(lattice: Lattice, rim_radius_mm: float, node_radius_factor: float,
             v, respaced = _respace(lattice, v, lattice.surface)
     lift = max(rim_radius_mm - r, 0.0)
     if lift > 0 and rim_node.any():
-        support = lattice.support.mesh
-        # libigl's AABB tree: the same closest triangles as trimesh's, without building an R-tree.
-        _, tri, _ = igl.point_mesh_squared_distance(v[rim_node], np.asarray(support.vertices, float),
-                                                    np.asarray(support.faces, np.int64))
-        v[rim_node] += lift * support.face_normals[tri]
+        support = lattice.support
+        # The support's own libigl AABB tree (built by the earlier stages): the closest triangles.
+        _, tri, _ = support.closest(v[rim_node])
+        v[rim_node] += lift * support.mesh.face_normals[tri]
     radii = np.where(rim_edge, rim_radius_mm, r)
     out = Lattice(v, lattice.faces, r, lattice.surface)
     radii, thinned = _keep_holes_open(out, radii, rim_edge, r)
@@ -160,8 +158,7 @@ def _respace(lattice: Lattice, v: np.ndarray, surface: Surface) -> tuple[np.ndar
     """Rim nodes of a bunched loop (shortest rim edge under ``BUNCHED`` x the loop's mean) spread
     evenly along their cut curve, in their order; moves that flip a triangle are undone.
     Returns the vertices and the number of loops respaced."""
-    patch = Lattice(surface.vertices, surface.faces)
-    curves = [surface.vertices[np.r_[lp, lp[:1]]] for lp in patch.boundary_loops]
+    curves = [surface.vertices[np.r_[lp, lp[:1]]] for lp in surface.boundary_loops]
     if not curves:
         return v, 0
     out = v.copy()
@@ -196,8 +193,7 @@ def _respace(lattice: Lattice, v: np.ndarray, surface: Surface) -> tuple[np.ndar
 
 def _cut_curve(surface: Surface) -> np.ndarray:
     """(s, 2, 3) boundary segments of the trimmed patch: the cut curves."""
-    patch = Lattice(surface.vertices, surface.faces)
-    loops = patch.boundary_loops
+    loops = surface.boundary_loops
     if not loops:
         return np.zeros((0, 2, 3))
     return np.concatenate([np.stack([surface.vertices[lp], surface.vertices[np.roll(lp, -1)]], axis=1)

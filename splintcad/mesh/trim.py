@@ -47,6 +47,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError, StageError
 from ..lattice.lattice import Lattice, unique_edges
 from ..params import DesignParams, Plane
+from ..threads import threads
 from .axis import LimbAxis, Profile
 from .axis import profile as section_profile
 from .landmarks import Landmarks
@@ -487,14 +488,26 @@ def wrist_patch(surface: trimesh.Trimesh, plan: RegionPlan) -> tuple[trimesh.Tri
     return patch, {}
 
 
+#: Thumb skin searched for by :func:`thumb_gap_mm` within this distance of the bars first (mm).
+THUMB_GAP_REACH_MM = 40.0
+
+
 def thumb_gap_mm(lattice: Lattice, bar_radii: np.ndarray, plan: RegionPlan, step_mm: float = 0.5) -> float:
     """Smallest gap (mm) between any bar's surface (radius per ``lattice.edges``) and the thumb's skin."""
     a, b = lattice.vertices[lattice.edges[:, 0]], lattice.vertices[lattice.edges[:, 1]]
     n = int(np.ceil(np.linalg.norm(b - a, axis=1).max() / step_mm)) + 1
     s = np.linspace(0.0, 1.0, n)
     samples = (a[:, None] + s[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
-    d, _ = cKDTree(plan.thumb_skin).query(samples)
-    return float((d.reshape(len(a), n).min(axis=1) - bar_radii).min())
+    tree = cKDTree(plan.thumb_skin)
+    radii = np.broadcast_to(np.asarray(bar_radii, float), (len(a),))
+    # Samples beyond THUMB_GAP_REACH_MM are left out (a far query is the costly one) when the
+    # nearest gap is surely among the others; the same gap either way.
+    d, _ = tree.query(samples, distance_upper_bound=THUMB_GAP_REACH_MM, workers=threads())
+    gap = float((d.reshape(len(a), n).min(axis=1) - radii).min())
+    if not gap <= THUMB_GAP_REACH_MM - float(radii.max(initial=0.0)):
+        d, _ = tree.query(samples, workers=threads())
+        gap = float((d.reshape(len(a), n).min(axis=1) - radii).min())
+    return gap
 
 
 def smooth_min(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
@@ -515,7 +528,9 @@ def thumb_field(points: np.ndarray, plan: RegionPlan) -> np.ndarray:
     f = tube.copy()
     near = tube < plan.thumb_skin_mm + 20.0  # only these can be within reach of the thumb's skin
     if near.any():
-        d, _ = cKDTree(plan.thumb_skin).query(points[near])
+        # Skin farther than thumb_skin_mm + the largest tube value cannot lower f: not searched for.
+        reach = max(float(tube[near].max()) + plan.thumb_skin_mm + 1.0, 0.0)
+        d, _ = cKDTree(plan.thumb_skin).query(points[near], distance_upper_bound=reach, workers=threads())
         f[near] = np.minimum(tube[near], d - plan.thumb_skin_mm)
     return f
 
