@@ -9,7 +9,7 @@ import trimesh
 from splintcad.errors import StageError
 from splintcad.lattice.lattice import read_lattice
 from splintcad.lattice.measure import measure
-from splintcad.mesh.trim import region_planes, trim
+from splintcad.mesh.trim import _pieces, region_planes, trim
 from splintcad.params import DesignParams
 
 # Distance-field offset: stated tolerance on |distance to skin - offset|.
@@ -139,3 +139,27 @@ def test_same_input_same_draft(wrist_draft_state):
     again = draft_lattice(state.source, DesignParams())
     assert np.array_equal(again.vertices, state.draft.vertices)
     assert np.array_equal(again.faces, state.draft.faces)
+
+
+def test_the_trims_pieces_are_trimeshs_split_with_small_holes_filled():
+    """The trim's split skips trimesh's hole fill only where it adds nothing: pieces with a
+    triangle hole, a quad hole, a rim pinched at a vertex, and plain long rims come out as
+    ``split(only_watertight=False)`` gives them, face for face."""
+    tube = trimesh.creation.cylinder(radius=20.0, height=60.0, sections=48)
+    tube = trimesh.Trimesh(tube.vertices, tube.faces[np.abs(tube.triangles_center[:, 2]) < 29.0], process=True)
+    tube = tube.subdivide().subdivide()
+    holed = tube.copy()
+    holed.update_faces(np.arange(len(holed.faces)) != np.argmin(np.abs(holed.triangles_center[:, 2])))  # a hole
+    ring = trimesh.creation.annulus(r_min=5.0, r_max=9.0, height=1.0).apply_translation([80.0, 0, 0])
+    ball = trimesh.creation.icosphere(2, 5.0).apply_translation([0.0, 80.0, 0])
+    pair = ball.face_adjacency[0]
+    quad = trimesh.Trimesh(ball.vertices, np.delete(ball.faces, pair, axis=0), process=True)  # a quad hole
+    for mesh in (tube, holed, trimesh.util.concatenate([tube, ring, quad]), quad, ball):
+        expected = mesh.copy().split(only_watertight=False)
+        got = _pieces(mesh.copy())
+        assert len(got) == len(expected)
+        for a, b in zip(got, expected):
+            np.testing.assert_array_equal(a.faces, b.faces)
+            np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert len(_pieces(holed.copy())[0].faces) == len(holed.faces) + 1  # the holes filled
+    assert len(_pieces(quad.copy())[0].faces) == len(quad.faces) + 2

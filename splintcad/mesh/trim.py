@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, StageError
@@ -446,7 +448,7 @@ def trim(surface: trimesh.Trimesh, axis: LimbAxis, profile: Profile,
             raise StageError(f"nothing of the surface is left after cutting with plane {plane}")
     # slice_mesh_plane adds cut vertices per face; merge them or the rim falls apart.
     patch.merge_vertices()
-    pieces = patch.split(only_watertight=False)
+    pieces = _pieces(patch)
     wrapping = [p for p in pieces if _wraps_axis(p, axis)]
     if not wrapping:
         raise StageError(f"no piece of the trimmed surface wraps around the limb axis "
@@ -603,6 +605,35 @@ def check_rims(patch: trimesh.Trimesh, rims: tuple[np.ndarray, ...], axis: LimbA
                 f"({length.sum():.0f} mm around, {t.min():.0f}-{t.max():.0f} mm from the distal end), where "
                 f"there is no skin to rest on; keep it at least {min_distance_mm:.1f} mm away: move "
                 f"--trim-distal/--trim-proximal or a --plane, or close that hole in the scan")
+
+
+def _pieces(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+    """``mesh.split(only_watertight=False)``: its connected pieces, each with its triangle and quad
+    holes filled by trimesh; the fill (a search of the rims' cycles) is skipped where it finds
+    nothing: on a piece whose rims are simple loops (each rim vertex on two rim edges) longer
+    than four edges, the rims themselves are its only cycles."""
+    pieces = mesh.split(only_watertight=False, repair=False)
+    for piece in pieces:
+        if len(piece.faces) >= 4 and _may_have_small_holes(piece):
+            piece.fill_holes()
+    return pieces
+
+
+def _may_have_small_holes(mesh: trimesh.Trimesh) -> bool:
+    """False when the edges used by one face of ``mesh`` are fewer than three or form simple loops of
+    more than four edges (trimesh's ``fill_holes`` then adds nothing)."""
+    edges = np.sort(np.asarray(mesh.faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, counts = unique_edges(edges, return_counts=True)
+    rim = unique[counts == 1]
+    if len(rim) < 3:
+        return False
+    degree = np.bincount(rim.ravel())
+    if np.any(degree[degree > 0] != 2):
+        return True
+    n = len(degree)
+    _, label = connected_components(coo_matrix((np.ones(len(rim)), (rim[:, 0], rim[:, 1])), shape=(n, n)),
+                                    directed=False)
+    return bool(np.any(np.bincount(label[degree > 0]) <= 4))
 
 
 def _wraps_axis(piece: trimesh.Trimesh, axis: LimbAxis) -> bool:
