@@ -42,11 +42,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, StageError
 from ..lattice.lattice import Lattice, unique_edges
 from ..params import DesignParams, Plane
+from ..threads import threads
 from .axis import LimbAxis, Profile
 from .axis import profile as section_profile
 from .landmarks import Landmarks
@@ -445,7 +448,7 @@ def trim(surface: trimesh.Trimesh, axis: LimbAxis, profile: Profile,
             raise StageError(f"nothing of the surface is left after cutting with plane {plane}")
     # slice_mesh_plane adds cut vertices per face; merge them or the rim falls apart.
     patch.merge_vertices()
-    pieces = patch.split(only_watertight=False)
+    pieces = _pieces(patch)
     wrapping = [p for p in pieces if _wraps_axis(p, axis)]
     if not wrapping:
         raise StageError(f"no piece of the trimmed surface wraps around the limb axis "
@@ -487,14 +490,26 @@ def wrist_patch(surface: trimesh.Trimesh, plan: RegionPlan) -> tuple[trimesh.Tri
     return patch, {}
 
 
+#: Thumb skin searched for by :func:`thumb_gap_mm` within this distance of the bars first (mm).
+THUMB_GAP_REACH_MM = 40.0
+
+
 def thumb_gap_mm(lattice: Lattice, bar_radii: np.ndarray, plan: RegionPlan, step_mm: float = 0.5) -> float:
     """Smallest gap (mm) between any bar's surface (radius per ``lattice.edges``) and the thumb's skin."""
     a, b = lattice.vertices[lattice.edges[:, 0]], lattice.vertices[lattice.edges[:, 1]]
     n = int(np.ceil(np.linalg.norm(b - a, axis=1).max() / step_mm)) + 1
     s = np.linspace(0.0, 1.0, n)
     samples = (a[:, None] + s[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
-    d, _ = cKDTree(plan.thumb_skin).query(samples)
-    return float((d.reshape(len(a), n).min(axis=1) - bar_radii).min())
+    tree = cKDTree(plan.thumb_skin)
+    radii = np.broadcast_to(np.asarray(bar_radii, float), (len(a),))
+    # Samples beyond THUMB_GAP_REACH_MM are left out (a far query is the costly one) when the
+    # nearest gap is surely among the others; the same gap either way.
+    d, _ = tree.query(samples, distance_upper_bound=THUMB_GAP_REACH_MM, workers=threads())
+    gap = float((d.reshape(len(a), n).min(axis=1) - radii).min())
+    if not gap <= THUMB_GAP_REACH_MM - float(radii.max(initial=0.0)):
+        d, _ = tree.query(samples, workers=threads())
+        gap = float((d.reshape(len(a), n).min(axis=1) - radii).min())
+    return gap
 
 
 def smooth_min(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
@@ -515,7 +530,9 @@ def thumb_field(points: np.ndarray, plan: RegionPlan) -> np.ndarray:
     f = tube.copy()
     near = tube < plan.thumb_skin_mm + 20.0  # only these can be within reach of the thumb's skin
     if near.any():
-        d, _ = cKDTree(plan.thumb_skin).query(points[near])
+        # Skin farther than thumb_skin_mm + the largest tube value cannot lower f: not searched for.
+        reach = max(float(tube[near].max()) + plan.thumb_skin_mm + 1.0, 0.0)
+        d, _ = cKDTree(plan.thumb_skin).query(points[near], distance_upper_bound=reach, workers=threads())
         f[near] = np.minimum(tube[near], d - plan.thumb_skin_mm)
     return f
 
@@ -588,6 +605,35 @@ def check_rims(patch: trimesh.Trimesh, rims: tuple[np.ndarray, ...], axis: LimbA
                 f"({length.sum():.0f} mm around, {t.min():.0f}-{t.max():.0f} mm from the distal end), where "
                 f"there is no skin to rest on; keep it at least {min_distance_mm:.1f} mm away: move "
                 f"--trim-distal/--trim-proximal or a --plane, or close that hole in the scan")
+
+
+def _pieces(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+    """``mesh.split(only_watertight=False)``: its connected pieces, each with its triangle and quad
+    holes filled by trimesh; the fill (a search of the rims' cycles) is skipped where it finds
+    nothing: on a piece whose rims are simple loops (each rim vertex on two rim edges) longer
+    than four edges, the rims themselves are its only cycles."""
+    pieces = mesh.split(only_watertight=False, repair=False)
+    for piece in pieces:
+        if len(piece.faces) >= 4 and _may_have_small_holes(piece):
+            piece.fill_holes()
+    return pieces
+
+
+def _may_have_small_holes(mesh: trimesh.Trimesh) -> bool:
+    """False when the edges used by one face of ``mesh`` are fewer than three or form simple loops of
+    more than four edges (trimesh's ``fill_holes`` then adds nothing)."""
+    edges = np.sort(np.asarray(mesh.faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, counts = unique_edges(edges, return_counts=True)
+    rim = unique[counts == 1]
+    if len(rim) < 3:
+        return False
+    degree = np.bincount(rim.ravel())
+    if np.any(degree[degree > 0] != 2):
+        return True
+    n = len(degree)
+    _, label = connected_components(coo_matrix((np.ones(len(rim)), (rim[:, 0], rim[:, 1])), shape=(n, n)),
+                                    directed=False)
+    return bool(np.any(np.bincount(label[degree > 0]) <= 4))
 
 
 def _wraps_axis(piece: trimesh.Trimesh, axis: LimbAxis) -> bool:
