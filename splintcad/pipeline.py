@@ -22,6 +22,7 @@ import trimesh
 from . import __version__
 from .analysis.stage import stage_analysis
 from .analysis.target import stage_target
+from .brep.bars import prepare_bars
 from .brep.solid import SolidResult, build_solid
 from .export import export_step, export_stl, weight_g
 from .errors import BudgetError, InputError, Interrupted, OutOfTime, SplintError, StageError
@@ -40,7 +41,7 @@ from .mesh.scan import LIMB_LENGTH_RANGE_MM, ScanRepair, load_scan, prepare_scan
 from .mesh.trim import RegionPlan, plan_limb_region, region_planes, thumb_gap_mm, trim
 from .params import DesignParams
 from .parts.skin import clear_lattice
-from .parts.splint import Splint, make_splint, splint_summary
+from .parts.splint import HolderJob, Splint, make_splint, splint_summary
 from .progress import report as report_progress
 from .synthetic import example
 
@@ -73,6 +74,7 @@ class BuildState:
     rims: tuple = ()  # the scan's open rims (mesh.offset.skin_rims), kept clear by the trim
     bar_radii: np.ndarray | None = None  # per lattice edge (rim bars thicker), mm
     node_radii: np.ndarray | None = None  # per lattice vertex, mm
+    holders_job: HolderJob | None = None  # the holders placed while the solid is built (stage_splint takes them)
     # The facts of the stages run so far, by stage name (what goes into report.json).
     facts: dict[str, Any] = field(default_factory=dict)
     # Files to write once every stage has succeeded: name -> writer(path).
@@ -234,9 +236,15 @@ def stage_clearance(state: BuildState) -> dict:
 
 def stage_solid(state: BuildState) -> dict:
     p = state.params
-    state.solid = result = build_solid(
-        state.lattice, p.bar_radius_mm if state.bar_radii is None else state.bar_radii,
-        p.node_radius if state.node_radii is None else state.node_radii)
+    bars = prepare_bars(state.lattice, p.bar_radius_mm if state.bar_radii is None else state.bar_radii,
+                        p.node_radius if state.node_radii is None else state.node_radii)
+    # The holders need the lattice, its bars and the skin, not the solid: placed beside it (one process).
+    state.holders_job = HolderJob(state.lattice, state.axis, state.scan, p, bars, _holder_window(state))
+    try:
+        state.solid = result = build_solid(bars)
+    except BaseException:
+        state.holders_job.close()
+        raise
     # Writers read the state when called: build() moves it back to the file's frame first.
     state.pending["splint.stl"] = lambda path: export_stl(state.solid.part, path, p.stl_deflection_mm)
     state.pending["splint.step"] = lambda path: export_step(state.solid.part, path)
@@ -246,18 +254,23 @@ def stage_solid(state: BuildState) -> dict:
                         f"{100 * result.volume_error:+.3f} % vs mesh union")}
 
 
+def _holder_window(state: BuildState) -> tuple[float, float] | None:
+    """The axial range the holders keep to: a wrist splint's forearm part (on the palm a flat block
+    meets a flaring hand); None (the whole split line) for a sleeve."""
+    if state.region is not None and state.region.kind == "wrist":
+        return (state.region.wrist_t, state.region.t_proximal_cut)
+    return None
+
+
 def stage_splint(state: BuildState) -> dict:
     """Holders placed on the split plane, splint split into ``top`` and ``bottom``.
 
     Replaces the single-part ``splint.step``/``splint.stl`` queued by the solid
     stage with the two-part assembly ``splint.step`` and ``top.stl``/``bottom.stl``.
     """
-    # A wrist splint's holders go on its forearm part: on the palm a flat block meets a flaring hand.
-    window = None
-    if state.region is not None and state.region.kind == "wrist":
-        window = (state.region.wrist_t, state.region.t_proximal_cut)
+    holders, state.holders_job = state.holders_job, None
     splint = make_splint(state.lattice, state.axis, state.scan, state.params, solid=state.solid,
-                         holder_t_window=window)
+                         holder_t_window=_holder_window(state), holders=holders)
     state.splint = splint
     state.pending.pop("splint.stl", None)
     # Writers read the state when called: build() moves it back to the file's frame first.

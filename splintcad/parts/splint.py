@@ -22,6 +22,7 @@ All lengths mm, volumes mm^3, masses g.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -35,7 +36,7 @@ from OCP.TopAbs import TopAbs_FACE
 
 from ..brep.occ import compound, from_binary, from_brep, subshapes, to_binary, to_brep
 from ..brep.solid import build_solid
-from ..brep.workers import default_workers, worker_pool
+from ..brep.workers import default_workers, fork_pool, worker_pool
 from ..errors import StageError
 from ..export import PartMeshJobs, export_step, part_mesh, weight_g, write_3mf, write_stl
 from ..lattice.lattice import Lattice
@@ -258,6 +259,124 @@ def _y_sign(p: Placement, plane: SplitPlane) -> int:
     return 1 if float(np.cross(p.z_axis, p.x_axis) @ plane.normal) > 0 else -1
 
 
+class _Placer:
+    """The holders' placement of one build: the split plane, the templates, the raw evenly spaced
+    placements and what :meth:`place_one` needs to slide one along its line and fit it to the skin."""
+
+    def __init__(self, lattice: Lattice, axis: LimbAxis, skin: trimesh.Trimesh | None, params: DesignParams,
+                 bars: Any, holder_t_window: tuple[float, float] | None, holder_kwargs: dict | None):
+        self.axis, self.params, self.bars, self.window = axis, params, bars, holder_t_window
+        self.plane = split_plane(axis, params.split_angle_deg)
+        self.templates = holder_templates(params, lattice.bar_radius_mm, **(holder_kwargs or {}))
+        self.length = max(h.x_extent_mm[1] - h.x_extent_mm[0] for h in self.templates.values())
+        self.raw = place_holders(lattice, axis, self.plane, per_side=params.holders_per_side,
+                                 holder_length_mm=self.length, t_window=holder_t_window)
+        self.surface = lattice.support.mesh
+        self.lines = {ln.side: ln for ln in split_lines(self.surface, axis, self.plane)}
+        self.sd = SkinDistance.of(skin, bars.nodes) if skin is not None else None
+        self.blocks: dict = {}  # each template fused with its skin-side block, once (see holders.conform)
+
+    def template_for(self, p: Placement):
+        """The countersink variant whose head side (+Y or -Y) is the top part's side."""
+        return self.templates[_y_sign(p, self.plane)]
+
+    def fitted(self, p: Placement):
+        """The holder placed at ``p`` and fitted to the skin, or None when no bar reaches into it."""
+        h = place(self.template_for(p), p.origin, p.x_axis, p.z_axis)
+        if self.sd is None:
+            return h, {}
+        bars = self.bars
+        part, facts = conform(h, p, self.sd, self.params.holder_clearance_mm, blocks=self.blocks)
+        fit = facts.pop("fit")
+        depth = embedding(p, h.template, fit, bars.nodes, bars.edges, bars.bar_radius)
+        if depth < MIN_EMBED_FRACTION * float(np.min(bars.bar_radius)):
+            return None  # its underside is fitted above the bars here: slide on
+        facts["bar_embedding_mm"] = round(depth, 4)
+        return replace(h, part=part), facts
+
+    def place_one(self, p: Placement, avoid: tuple[float, ...] = ()) -> tuple[Placement, Any, dict]:
+        """The holder slid from ``p`` to the nearest spot that takes in a bar (not within 0.5 mm of ``avoid``)."""
+        def accept(q: Placement):
+            return None if any(abs(q.t_mm - a) < 0.5 for a in avoid) else self.fitted(q)
+
+        q, (h, facts) = fit_holder(p, self.template_for(p), self.lines[p.side], self.surface, self.axis, self.plane,
+                                   self.bars.nodes, self.bars.edges, 0.5 * self.length,
+                                   per_side=self.params.holders_per_side, t_window=self.window, accept=accept)
+        if facts:
+            q = replace(q, skin_clearance_mm=facts.pop("measured_skin_clearance_mm"))
+        return q, h, facts
+
+
+_EARLY: Any = None  # the _Placer of the HolderJob being started (inherited by its forked process)
+
+
+def _early_job() -> list:
+    """Every holder of the started :class:`HolderJob` placed and fitted, in order (in its forked process):
+    :func:`_placed_out` tuples, or ("error", message) at the first :class:`StageError`."""
+    placer = _EARLY
+    out = []
+    for p in placer.raw:
+        try:
+            out.append(_placed_out(*placer.place_one(p)))
+        except StageError as exc:
+            return out + [("error", exc.problem)]
+    return out
+
+
+class HolderJob:
+    """The holders placed and fitted to the skin in a forked process while the lattice solid is built.
+
+    The placement needs the lattice, its bars (:func:`splintcad.brep.bars.prepare_bars`, the
+    :class:`~splintcad.brep.bars.BarSet` the solid is then built from) and the skin, not the solid,
+    so it can run beside the solid's own workers; :func:`make_splint` (``holders=``) takes its
+    holders, which are those it would place itself (each comes back as binary BRep on either
+    way). Not started (``outs()`` is None, the holders are placed in :func:`make_splint`) with one
+    worker process (``$SPLINTCAD_WORKERS=1``), without ``fork``, without a skin or without holders.
+    """
+
+    def __init__(self, lattice: Lattice, axis: LimbAxis, skin: trimesh.Trimesh | None, params: DesignParams,
+                 bars: Any, holder_t_window: tuple[float, float] | None = None, holder_kwargs: dict | None = None):
+        global _EARLY
+        self._inputs = (lattice, skin, params, bars, holder_t_window, dict(holder_kwargs or {}))
+        self.placer = _Placer(lattice, axis, skin, params, bars, holder_t_window, holder_kwargs)
+        self._pool = self._future = None
+        if (default_workers() > 1 and "fork" in multiprocessing.get_all_start_methods()
+                and self.placer.sd is not None and self.placer.raw):
+            _EARLY = self.placer
+            try:
+                self._pool = fork_pool(1)
+                self._future = self._pool.submit(_early_job)  # forks now: the process has the placer
+            finally:
+                _EARLY = None
+
+    def serves(self, lattice: Lattice, skin: Any, params: DesignParams, bars: Any,
+               holder_t_window: Any, holder_kwargs: dict | None) -> bool:
+        """Whether it was started on these inputs (the same objects, equal parameters)."""
+        mine = self._inputs
+        return (mine[0] is lattice and mine[1] is skin and mine[2] == params and mine[3] is bars
+                and mine[4] == holder_t_window and mine[5] == dict(holder_kwargs or {}))
+
+    def outs(self) -> list | None:
+        """The placed holders (:func:`_placed_out` tuples), waiting for them; None when not started."""
+        if self._future is None:
+            return None
+        try:
+            return self._future.result()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """End its process: ended at once while it still works (its holders are not wanted, or the
+        build stops), else once its result is in."""
+        if self._pool is None:
+            return
+        if self._future is not None and not self._future.done():
+            for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+                proc.terminate()
+        self._pool.shutdown(wait=True)
+        self._pool = None
+
+
 def make_splint(
     lattice: Lattice,
     axis: LimbAxis,
@@ -268,6 +387,7 @@ def make_splint(
     holder_kwargs: dict | None = None,
     check_intersection: bool = False,
     holder_t_window: tuple[float, float] | None = None,
+    holders: "HolderJob | None" = None,
 ) -> Splint:
     """Build the two-part splint of a lattice.
 
@@ -288,6 +408,9 @@ def make_splint(
             side), which is what makes their common volume 0.
         holder_t_window: (min, max) axial coordinates (mm from ``axis.origin``)
             the holders keep to (sliding too); default the whole split line.
+        holders: a :class:`HolderJob` started on the same lattice, skin, parameters and bars
+            (``solid.bars``) before the solid was built: its holders are taken (the same ones
+            this would place); one for other inputs is closed and the holders placed here.
 
     Raises:
         StageError: the bars or nodes come closer to the skin than ``clearance_mm
@@ -308,50 +431,20 @@ def make_splint(
     times["solid"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    plane = split_plane(axis, params.split_angle_deg)
-    templates = holder_templates(params, lattice.bar_radius_mm, **(holder_kwargs or {}))
-    length = max(h.x_extent_mm[1] - h.x_extent_mm[0] for h in templates.values())
-    raw = place_holders(lattice, axis, plane, per_side=params.holders_per_side, holder_length_mm=length,
-                        t_window=holder_t_window)
-
-    def template_for(p: Placement):
-        # Countersink variant whose head side (+Y or -Y) is the top part's side.
-        return templates[_y_sign(p, plane)]
-
-    surface = lattice.support.mesh
-    lines = {ln.side: ln for ln in split_lines(surface, axis, plane)}
-    bars = solid.bars
-    sd = SkinDistance.of(skin, bars.nodes) if skin is not None else None
+    early = holders.outs() if holders is not None and holders.serves(lattice, skin, params, solid.bars,
+                                                                         holder_t_window, holder_kwargs) else None
+    if early is None:
+        if holders is not None:
+            holders.close()
+        placer = _Placer(lattice, axis, skin, params, solid.bars, holder_t_window, holder_kwargs)
+        outs = _place_all(placer.place_one, placer.raw, placer.template_for,
+                          placer.sd is not None and len(placer.raw) > 1, solid.bars)
+    else:
+        placer = holders.placer
+        outs = (_placed_in(out, placer.template_for) for out in early)
+    plane, raw, place_one, bars, sd = placer.plane, placer.raw, placer.place_one, placer.bars, placer.sd
     placements, placed, conform_facts = [], [], []
-    blocks: dict = {}  # each template fused with its skin-side block, once (see holders.conform)
-
-    def fitted(p: Placement):
-        """The holder placed at ``p`` and fitted to the skin, or None when no bar reaches into it."""
-        h = place(template_for(p), p.origin, p.x_axis, p.z_axis)
-        if sd is None:
-            return h, {}
-        part, facts = conform(h, p, sd, params.holder_clearance_mm, blocks=blocks)
-        fit = facts.pop("fit")
-        depth = embedding(p, h.template, fit, bars.nodes, bars.edges, bars.bar_radius)
-        if depth < MIN_EMBED_FRACTION * float(np.min(bars.bar_radius)):
-            return None  # its underside is fitted above the bars here: slide on
-        facts["bar_embedding_mm"] = round(depth, 4)
-        return replace(h, part=part), facts
-
-    def place_one(p: Placement, avoid: tuple[float, ...] = ()) -> tuple[Placement, Any, dict]:
-        """The holder slid from ``p`` to the nearest spot that takes in a bar (not within 0.5 mm of ``avoid``)."""
-        def accept(q: Placement):
-            return None if any(abs(q.t_mm - a) < 0.5 for a in avoid) else fitted(q)
-
-        q, (h, facts) = fit_holder(p, template_for(p), lines[p.side], surface, axis, plane, bars.nodes, bars.edges,
-                                   0.5 * length, per_side=params.holders_per_side, t_window=holder_t_window,
-                                   accept=accept)
-        if facts:
-            q = replace(q, skin_clearance_mm=facts.pop("measured_skin_clearance_mm"))
-        return q, h, facts
-
-    for q, h, facts in track(_place_all(place_one, raw, template_for, sd is not None and len(raw) > 1, bars),
-                             "holders", total=len(raw)):
+    for q, h, facts in track(outs, "holders", total=len(raw)):
         placements.append(q)
         placed.append(h)
         conform_facts.append(facts)
