@@ -33,22 +33,28 @@ def threads() -> int:
 def run_all(jobs: Sequence[Callable[[], Any]]) -> list[Any]:
     """The results of ``jobs`` (callables without arguments), in order.
 
-    The first job runs in this thread and the others in helper threads, at most
-    :func:`threads` at once; with one thread all run here in order. A job's
-    exception is raised here once every job has ended (no helper thread
-    outlives the call).
+    With ``w`` = :func:`threads` (at most the number of jobs), job ``i`` runs in
+    thread ``i % w``: thread 0 is this one, the others are helpers, each running
+    its jobs in order; with one thread all run here in order. A job's exception
+    is raised here once every job has ended (no helper thread outlives the call).
     """
     jobs = list(jobs)
     workers = min(threads(), len(jobs))
     if workers <= 1:
         return [job() for job in jobs]
+    results: list[Any] = [None] * len(jobs)
+
+    def run(lane: int) -> None:
+        for i in range(lane, len(jobs), workers):
+            results[i] = jobs[i]()
+
     with ThreadPoolExecutor(workers - 1, thread_name_prefix="splintcad") as pool:
-        futures = [pool.submit(job) for job in jobs[1:]]
+        futures = [pool.submit(run, lane) for lane in range(1, workers)]
         try:
-            first = jobs[0]()
+            run(0)
         finally:
-            done = [f.exception() for f in futures]  # waits for every helper job
-    for future, exc in zip(futures, done):
+            done = [f.exception() for f in futures]  # waits for every helper
+    for exc in done:
         if exc is not None:
             raise exc
-    return [first, *(f.result() for f in futures)]
+    return results

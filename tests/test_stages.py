@@ -9,7 +9,7 @@ import trimesh
 from splintcad.errors import StageError
 from splintcad.lattice.lattice import read_lattice
 from splintcad.lattice.measure import measure
-from splintcad.mesh.trim import _pieces, region_planes, trim
+from splintcad.mesh.trim import _may_have_small_holes, _pieces, region_planes, trim
 from splintcad.params import DesignParams
 
 # Distance-field offset: stated tolerance on |distance to skin - offset|.
@@ -161,5 +161,7 @@ def test_the_trims_pieces_are_trimeshs_split_with_small_holes_filled():
         for a, b in zip(got, expected):
             np.testing.assert_array_equal(a.faces, b.faces)
             np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert not _may_have_small_holes(trimesh.util.concatenate([ball, tube]))  # long rims (not the first vertices)
+    assert _may_have_small_holes(holed) and _may_have_small_holes(quad)
     assert len(_pieces(holed.copy())[0].faces) == len(holed.faces) + 1  # the holes filled
     assert len(_pieces(quad.copy())[0].faces) == len(quad.faces) + 2

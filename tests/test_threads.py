@@ -13,7 +13,8 @@ def test_results_in_order_and_helper_threads_with_two(monkeypatch):
     monkeypatch.setenv("SPLINTCAD_WORKERS", "2")
     names = run_all([lambda i=i: (i, threading.current_thread().name) for i in range(3)])
     assert [i for i, _ in names] == [0, 1, 2]
-    assert names[0][1] == threading.current_thread().name and names[1][1].startswith("splintcad")
+    here = threading.current_thread().name
+    assert names[0][1] == names[2][1] == here and names[1][1].startswith("splintcad")  # jobs 0, 2 here
 
 
 def test_one_worker_runs_everything_here(monkeypatch):

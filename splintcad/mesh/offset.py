@@ -317,15 +317,7 @@ def offset_field(vertices: np.ndarray, faces: np.ndarray, offset_mm: float,
     solid = _largest(field <= offset_mm)
     field[~solid & (field <= offset_mm)] = offset_mm + cell
     # Cells with corners on both sides of the offset, in libigl's corner order.
-    side = solid
-    n = tuple(s - 1 for s in shape)
-    any_in = np.zeros(n, bool)
-    all_in = np.ones(n, bool)
-    for dx, dy, dz in _CORNERS:
-        view = side[dx:dx + n[0], dy:dy + n[1], dz:dz + n[2]]
-        any_in |= view
-        all_in &= view
-    cells = np.column_stack(np.nonzero(any_in & ~all_in))
+    cells = _crossing_cells(solid)
     corners = cells[:, None, :] + _CORNERS[None]
     flat_corner = np.ravel_multi_index(tuple(corners.reshape(-1, 3).T), shape)
     used, inverse = np.unique(flat_corner, return_inverse=True)
@@ -335,6 +327,26 @@ def offset_field(vertices: np.ndarray, faces: np.ndarray, offset_mm: float,
     mv, mf, _ = igl.marching_cubes(np.ascontiguousarray(flat[used]), grid_points,
                                    inverse.reshape(-1, 8).astype(np.int64), offset_mm)
     return mv, mf, len(band)
+
+
+def _crossing_cells(side: np.ndarray) -> np.ndarray:
+    """(c, 3) grid index of every cell whose corners lie on both sides (``side``, per grid point), in
+    C order: found for two halves of the first axis side by side, and joined (the same order)."""
+    n = tuple(s - 1 for s in side.shape)
+    half = n[0] // 2
+
+    def crossing(a: int, b: int) -> np.ndarray:
+        any_in = np.zeros((b - a, *n[1:]), bool)
+        all_in = np.ones((b - a, *n[1:]), bool)
+        for dx, dy, dz in _CORNERS:
+            view = side[a + dx:b + dx, dy:dy + n[1], dz:dz + n[2]]
+            any_in |= view
+            all_in &= view
+        found = np.column_stack(np.nonzero(any_in & ~all_in))
+        found[:, 0] += a
+        return found
+
+    return np.vstack(run_all([lambda: crossing(0, half), lambda: crossing(half, n[0])]))
 
 
 def _outer_piece(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -384,9 +396,11 @@ def offset_surface(skin: trimesh.Trimesh, offset_mm: float,
     cell, cells = field_cell_size(closed.bounds, offset_mm, cell_size_mm)
     mv, mf, exact = offset_field(closed.vertices, closed.faces, offset_mm, cell)
     mv, mf, pieces = _outer_piece(mv, mf)
-    mv, crossing = _unfold(mv, mf)
+    # Closed or not is a matter of the faces alone: checked while the folds are smoothed.
+    (mv, crossing), watertight = run_all([lambda: _unfold(mv, mf),
+                                          lambda: trimesh.Trimesh(mv, mf, process=False).is_watertight])
     mesh = trimesh.Trimesh(mv, mf, process=False)
-    if not mesh.is_watertight:
+    if not watertight:
         raise StageError(f"offset surface is not closed ({pieces} pieces, {capped} open rims capped): "
                          f"the scan may have defects its repair did not mend; please report it with the scan")
     if _signed_volume(mesh.vertices, mesh.faces) < 0:

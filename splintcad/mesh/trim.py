@@ -633,7 +633,8 @@ def _may_have_small_holes(mesh: trimesh.Trimesh) -> bool:
     n = len(degree)
     _, label = connected_components(coo_matrix((np.ones(len(rim)), (rim[:, 0], rim[:, 1])), shape=(n, n)),
                                     directed=False)
-    return bool(np.any(np.bincount(label[degree > 0]) <= 4))
+    sizes = np.bincount(label[degree > 0])
+    return bool(np.any((sizes > 0) & (sizes <= 4)))
 
 
 def _wraps_axis(piece: trimesh.Trimesh, axis: LimbAxis) -> bool:
