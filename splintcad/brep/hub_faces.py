@@ -71,7 +71,7 @@ volume against the mesh union), so a mistake here cannot pass silently.
 
 from __future__ import annotations
 
-from math import comb
+from math import comb, sqrt
 
 import numpy as np
 from OCP.BRep import BRep_Builder
@@ -141,8 +141,10 @@ def bumps(a: np.ndarray, x: np.ndarray, y: np.ndarray, r: float | np.ndarray) ->
 
 def envelope_value(u: np.ndarray, h: float, c: np.ndarray, uj: np.ndarray) -> np.ndarray:
     """(len(u), m + 1) the candidate heights at angles u: column 0 the sphere's h, then every bar's bump."""
-    bumps = c[None, :] * np.cos(u[:, None] - uj[None, :])
-    return np.hstack([np.full((len(u), 1), h), bumps])
+    out = np.empty((len(u), len(c) + 1))
+    out[:, 0] = h
+    np.multiply(c[None, :], np.cos(u[:, None] - uj[None, :]), out=out[:, 1:])
+    return out
 
 
 def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -208,7 +210,7 @@ class _Curve:
 
     def __init__(self, centre: np.ndarray, p: np.ndarray, q: np.ndarray):
         self.centre, self.p, self.q = centre, p, q
-        lp, lq = np.linalg.norm(p), np.linalg.norm(q)
+        lp, lq = sqrt(float(p.dot(p))), sqrt(float(q.dot(q)))  # as np.linalg.norm, without its overhead
         ax = gp_Ax2(_pnt(centre), _dir(_cross(p, q)), _dir(p))
         self.geom = Geom_Circle(gp_Circ(ax, lp)) if abs(lp - lq) < 1e-12 else Geom_Ellipse(gp_Elips(ax, lp, lq))
 
@@ -276,7 +278,7 @@ def _spline(spans: list[tuple[np.ndarray, float, float]]):
 
 def _joined_spans(spans: list[tuple[np.ndarray, float, float]]):
     """The poles (shared end poles once), knots and multiplicities of Bezier spans joined C0."""
-    poles = np.vstack([spans[0][0]] + [p[1:] for p, _, _ in spans[1:]])
+    poles = spans[0][0] if len(spans) == 1 else np.vstack([spans[0][0]] + [p[1:] for p, _, _ in spans[1:]])
     n = len(spans) + 1
     knots, mults = TColStd_Array1OfReal(1, n), TColStd_Array1OfInteger(1, n)
     for i, t in enumerate([spans[0][1]] + [t1 for _, _, t1 in spans], start=1):
@@ -787,7 +789,7 @@ class _Hub:
         return self.v_cut[k] + self.tilt[k, 0] * np.cos(u) + self.tilt[k, 1] * np.sin(u)
 
     def envelope(self, k: int, u) -> np.ndarray:
-        return self.candidates(k, np.atleast_1d(u)).max(axis=1)
+        return self.candidates(k, u if isinstance(u, np.ndarray) and u.ndim == 1 else np.atleast_1d(u)).max(axis=1)
 
     def candidates(self, k: int, u: np.ndarray) -> np.ndarray:
         """(len(u), m + 1) the heights bar k's envelope takes the largest of at angles u: column 0 the
@@ -795,8 +797,10 @@ class _Hub:
         if not self.mixed:
             return envelope_value(u, self.h[k], self.cb[k], self.ub[k])
         j = np.arange(self.m)
-        bump = self._bump(k, np.broadcast_to(j, (len(u), self.m)), u[:, None])
-        return np.hstack([np.full((len(u), 1), self.h[k]), bump])
+        out = np.empty((len(u), self.m + 1))
+        out[:, 0] = self.h[k]
+        out[:, 1:] = self._bump(k, np.broadcast_to(j, (len(u), self.m)), u[:, None])
+        return out
 
     def _bump(self, k: int, j: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Bar j's bump on bar k at angles u (arrays broadcast): the outward distance w up to which

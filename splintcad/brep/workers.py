@@ -128,8 +128,12 @@ def mesh_union_volume() -> tuple[float, int]:
     return mesh.volume(), len(mesh.decompose())
 
 
-_TO_CHECK: dict[int, list] = {}
-"""Per :func:`check_valid` call, the faces to check: forked workers inherit them (nothing is sent)."""
+_TO_CHECK: dict[int, tuple] = {}
+"""Per :func:`check_valid` call, the faces to check and an event the first worker job sets when it
+starts: forked workers inherit them (nothing is sent)."""
+
+STARTUP_WAIT_S = 10.0
+"""How long :func:`check_valid` waits for its worker to start before checking its own faces (s)."""
 
 
 def _children(shape: TopoDS_Shape) -> list:
@@ -165,7 +169,9 @@ def faces_valid(faces) -> bool:
 
 
 def _check_chunk(token: int, start: int, stop: int) -> bool:
-    return faces_valid(_TO_CHECK[token][start:stop])
+    faces, started = _TO_CHECK[token]
+    started.set()
+    return faces_valid(faces[start:stop])
 
 
 def check_valid(shape: TopoDS_Shape, workers: int = 1) -> bool:
@@ -199,13 +205,17 @@ def check_valid(shape: TopoDS_Shape, workers: int = 1) -> bool:
     bounds = np.linspace(0, len(faces), min(workers, max(len(faces), 1)) + 1).round().astype(int).tolist()
     runs = list(zip(bounds[:-1], bounds[1:]))
     token = id(faces)
-    _TO_CHECK[token] = faces  # before the pool forks
     pool, futures = None, []
     try:
         if len(runs) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            started = multiprocessing.get_context("fork").Event()
+            _TO_CHECK[token] = (faces, started)  # before the pool forks
             try:
                 pool = fork_pool(len(runs) - 1)
                 futures = [pool.submit(_check_chunk, token, a, b) for a, b in runs[1:]]
+                # The pool's feeder thread hands the jobs over only while this thread lets it run, and
+                # OCCT's check holds the interpreter: wait until the first job has started.
+                started.wait(STARTUP_WAIT_S)
             except Exception:  # no workers here (a daemon process may not start any): all here
                 futures = []
         ok = faces_valid(faces[runs[0][0]:runs[0][1]])
