@@ -336,9 +336,14 @@ def _surface_uv(q: np.ndarray, x, y, z, radius, sphere, u_lo) -> np.ndarray:
     else:
         u += (_TWO_PI * np.ceil((u_lo - u[..., 0]) / _TWO_PI))[..., None]
     w = dot(z)
+    out = np.empty(u.shape + (2,))
+    out[..., 0] = u
+    if np.ndim(sphere) == 0 and not sphere:  # a cylinder's v is w itself
+        out[..., 1] = w
+        return out
     radius, sphere = np.asarray(radius, float)[..., None], np.asarray(sphere)[..., None]
-    v = np.where(sphere, np.arcsin(np.clip(w / radius, -1.0, 1.0)), w)
-    return np.stack([u, v], axis=-1)
+    out[..., 1] = np.where(sphere, np.arcsin(np.clip(w / radius, -1.0, 1.0)), w)
+    return out
 
 
 class _HubBuilder:
@@ -884,7 +889,10 @@ class _Hub:
                 for _ in range(60):
                     mid = 0.5 * (lo + hi)
                     same = np.sign(self._bump(k, a, mid) - self._bump(k, b, mid)) == f_lo
-                    lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+                    new_lo, new_hi = np.where(same, mid, lo), np.where(same, hi, mid)
+                    if np.array_equal(new_lo, lo) and np.array_equal(new_hi, hi):
+                        break  # at rounding: every further step would change nothing
+                    lo, hi = new_lo, new_hi
                 cand.append(0.5 * (lo + hi))
         return np.concatenate(cand)
 
