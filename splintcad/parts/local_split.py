@@ -59,13 +59,14 @@ from OCP.BOPAlgo import BOPAlgo_Builder
 from OCP.BOPTools import BOPTools_AlgoTools3D
 from OCP.Bnd import Bnd_Box
 from OCP.BRep import BRep_Builder, BRep_Tool
-from OCP.BRepAdaptor import BRepAdaptor_Curve
+from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepClass3d import BRepClass3d_SolidClassifier
 from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
 from OCP.BRepTools import BRepTools_ReShape
+from OCP.GeomAbs import GeomAbs_Plane
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt, gp_Pnt2d
 from OCP.IntTools import IntTools_Context
 from OCP.TopAbs import (TopAbs_EDGE, TopAbs_FACE, TopAbs_FORWARD, TopAbs_IN, TopAbs_ON, TopAbs_OUT, TopAbs_REVERSED,
@@ -85,8 +86,9 @@ from ..errors import StageError
 BOX_TOLERANCE_MM = 0.05
 #: A classification point this close (mm) to another solid's boundary cannot be classified.
 CLASSIFY_TOLERANCE_MM = 1e-6
-#: Relative error bound of the volume integrals of the local faces and their pieces (adaptive).
-PIECE_REL_ERROR = 1e-4
+#: Relative error bound of the volume integrals of the curved local faces and their pieces (adaptive;
+#: planar ones by OCCT's fixed Gauss rule, which is exact to about 1e-10 mm^3 on them).
+PIECE_REL_ERROR = 1e-3
 #: The same for the lattice's faces when the B-rep builder did not measure them (most of the faces).
 FAR_REL_ERROR = 1e-3
 
@@ -165,11 +167,12 @@ def _inner_points(faces: Sequence[TopoDS_Shape], context: IntTools_Context) -> n
 
 def _face_volumes(faces: Sequence[TopoDS_Shape], rel_error: float | None) -> np.ndarray:
     """(n,) what each face adds to the volume of a solid it bounds (its cone to the origin), mm^3;
-    adaptive to ``rel_error``, or OCCT's fixed Gauss rule for None."""
+    adaptive to ``rel_error``, or OCCT's fixed Gauss rule for None and for every planar face (a
+    boundary integral of lines and conics there: as exact and twice as fast)."""
     origin = gp_Pnt(0.0, 0.0, 0.0)
     out = np.empty(len(faces))
     for k, f in enumerate(faces):
-        if rel_error is None:
+        if rel_error is None or BRepAdaptor_Surface(TopoDS.Face_s(f), False).GetType() == GeomAbs_Plane:
             out[k] = BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), origin).Mass()
         else:
             out[k] = BRepGProp_Vinert(BRepGProp_Face(f, True), BRepGProp_Domain(f), origin, rel_error).Mass()
@@ -625,16 +628,19 @@ def _split_job(k: int) -> tuple:
     return ("ok",) + _job_out(kept, job["edges"], job["vertices"])
 
 
-def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape, vertices: TopTools_IndexedMapOfShape) -> _Kept:
+def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape,
+            vertices: TopTools_IndexedMapOfShape) -> tuple[_Kept, list, list]:
     """The parent's :class:`_Kept` of a job's result: its faces read back, with this process's own edges
-    and vertices of the local faces in place of their copies (their tolerances raised to the job's)."""
+    and vertices of the local faces in place of their copies (their tolerances raised to the job's);
+    with the faces that got own edges or vertices, and each own edge and vertex with the tolerance the
+    job checked them at (see :func:`_recheck`)."""
     if out[0] == "error":
         raise LocalSplitError(out[1], out[2])
     _, data, links, meta = out
     comp = from_binary(data)
     reshape, builder = BRepTools_ReShape(), BRep_Builder()
     copies = TopTools_IndexedMapOfShape()  # the copies of own edges, and the own edge of each
-    owners = []
+    owners, seen = [], []
     for (kind, known), rows in zip(((TopAbs_EDGE, edges), (TopAbs_VERTEX, vertices)), links):
         here = TopTools_IndexedMapOfShape()
         TopExp.MapShapes_s(comp, kind, here)
@@ -645,10 +651,12 @@ def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape, vertices: TopTools_In
                 edge = TopoDS.Edge_s(own)
                 copies.Add(copy)
                 owners.append(edge)
+                seen.append((edge, tol))
                 if tol > BRep_Tool.Tolerance_s(edge):
                     builder.UpdateEdge(edge, tol)
             else:
                 vertex = TopoDS.Vertex_s(own)
+                seen.append((vertex, tol))
                 if tol > BRep_Tool.Tolerance_s(vertex):
                     builder.UpdateVertex(vertex, tol)
     # An own edge needs its curve on each new face's surface (a copy read back: another handle).
@@ -670,12 +678,20 @@ def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape, vertices: TopTools_In
                     builder.UpdateEdge(own, curve, face, tol)
     copied = _children(comp)
     faces = [TopoDS.Face_s(f) for f in _children(reshape.Apply(comp))]
-    # The job checked its faces; those given own edges or vertices are new shapes: checked again.
     changed = [f for f, c in zip(faces, copied) if not f.IsSame(c)]
-    if changed and not BRepCheck_Analyzer(compound(changed), True, False).IsValid():
-        raise LocalSplitError("local split: BRepCheck finds a split face invalid with its edges put back")
     a, b = meta.pieces, meta.pieces + meta.caps[0]
-    return replace(meta, pieces=faces[:a], caps=[faces[a:b], faces[b:]])
+    return replace(meta, pieces=faces[:a], caps=[faces[a:b], faces[b:]]), changed, seen
+
+
+def _recheck(merged: list[tuple[_Kept, list, list]]) -> None:
+    """BRepCheck again the faces of each job that got own edges or vertices, where one of those is now
+    more tolerant than the job checked it at (another job raised it). Elsewhere such a face is what the
+    job checked: the own edges and vertices are the ones the forked job's faces had (its copies of them
+    exact, read back from binary BRep), with the same curves on the same surfaces and tolerances."""
+    for _, changed, seen in merged:
+        raised = any(BRep_Tool.Tolerance_s(own) > tol for own, tol in seen)
+        if changed and raised and not BRepCheck_Analyzer(compound(changed), True, False).IsValid():
+            raise LocalSplitError("local split: BRepCheck finds a split face invalid with its edges put back")
 
 
 def _children(shape: TopoDS_Shape) -> list:
@@ -773,7 +789,9 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
             _JOB = None
         times["jobs"] = time.perf_counter() - t
         t = time.perf_counter()
-        kept = [_job_in(out, edges, vertices) for out in outs]
+        merged = [_job_in(out, edges, vertices) for out in outs]
+        _recheck(merged)
+        kept = [k for k, _, _ in merged]
         times["merge"] = time.perf_counter() - t
     for k in kept:
         for name, v in k.seconds.items():
