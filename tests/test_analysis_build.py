@@ -37,9 +37,9 @@ def test_pictures_are_deterministic_and_sized():
     assert png_size(holes) == (700, 400)
 
 
-def test_preview_with_its_side_view_drawn_in_a_worker_is_the_same_picture():
-    """PreviewJob draws the side view in a forked process: the same bytes as drawing both here, also
-    when the job is closed before its picture is asked for (then both are drawn here)."""
+def test_preview_with_its_views_drawn_in_workers_is_the_same_picture():
+    """PreviewJob draws its views in forked processes: the same bytes as drawing them here, also when
+    the job is closed before its picture is asked for (then they are drawn here)."""
     from splintcad.analysis import pictures
     from tube_lattice import tube
 
@@ -48,7 +48,7 @@ def test_preview_with_its_side_view_drawn_in_a_worker_is_the_same_picture():
     parts["bottom"].apply_translation((0.0, 0.0, -15.0))
     here = pictures.preview_png(skin, parts, axis.direction, axis.v, "parts")
     job = pictures.PreviewJob(skin, parts, axis.direction, axis.v, "parts", workers=2)
-    assert job._future is not None  # the side view is drawn in a worker
+    assert job._futures is not None  # the views are drawn in workers
     assert job.png() == here
     closed = pictures.PreviewJob(skin, parts, axis.direction, axis.v, "parts", workers=2)
     closed.close()

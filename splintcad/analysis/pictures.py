@@ -93,10 +93,10 @@ def _view_image(token: int, k: int) -> np.ndarray:
 
 
 class PreviewJob:
-    """:func:`preview_png`, its side view's image drawn in a forked worker process (with ``workers``
-    above 1; default :func:`splintcad.brep.workers.default_workers`) while the caller goes on;
-    :meth:`png` draws the dorsal view here and makes the figure. The images are the same either
-    way; with one worker, no fork or a worker that died, both are drawn here."""
+    """:func:`preview_png`, its views' images drawn in forked worker processes (as many as views, at
+    most ``workers``; default :func:`splintcad.brep.workers.default_workers`) while the caller goes
+    on; :meth:`png` makes the figure. The images are the same either way; with one worker, no
+    fork or a worker that died, they are drawn here."""
 
     def __init__(self, skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "",
                  workers: int | None = None):
@@ -111,35 +111,38 @@ class PreviewJob:
         part_pts = np.vstack([np.asarray(m.vertices) for m in parts.values()]) if parts else verts
         views = [(name, basis, *_limits(part_pts @ basis[:2].T)) for name, basis in view_bases(axis, dorsal).items()]
         self._scene = (verts, faces, colours, views)
-        self._token, self._pool, self._future = id(self), None, None
-        workers = default_workers() if workers is None else int(workers)
-        if workers > 1 and len(views) > 1 and "fork" in multiprocessing.get_all_start_methods():
-            _VIEWS[self._token] = self._scene  # before the first submit: the worker forks then
+        self._token, self._pool, self._futures = id(self), None, None
+        workers = min(default_workers() if workers is None else int(workers), len(views))
+        if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
+            _VIEWS[self._token] = self._scene  # before the first submit: the workers fork then
             try:
-                self._pool = fork_pool(1)
-                self._future = self._pool.submit(_view_image, self._token, len(views) - 1)
-            except Exception:  # no worker to be had (a daemon process may not start any): all here
+                self._pool = fork_pool(workers)
+                self._futures = [self._pool.submit(_view_image, self._token, k) for k in range(len(views))]
+            except Exception:  # no workers to be had (a daemon process may not start any): all here
                 self.close()
 
     def close(self) -> None:
-        """End the worker (also when the picture is not wanted any more)."""
+        """End the workers (also when the picture is not wanted any more)."""
         if self._pool is not None:
             self._pool.shutdown()
-            self._pool, self._future = None, None
+            self._pool, self._futures = None, None
         _VIEWS.pop(self._token, None)
+
+    def _image(self, k: int) -> np.ndarray:
+        verts, faces, colours, views = self._scene
+        _, basis, lo, hi = views[k]
+        return _shaded_image(verts, faces, basis, colours, lo, hi)
 
     def png(self) -> bytes:
         """The PNG bytes of the preview."""
-        verts, faces, colours, views = self._scene
+        views = self._scene[3]
+        images = []
         try:
-            images = [_shaded_image(verts, faces, basis, colours, lo, hi) for _, basis, lo, hi in
-                      (views if self._future is None else views[:-1])]
-            if self._future is not None:
+            for k in range(len(views)):
                 try:
-                    images.append(self._future.result())
-                except BrokenProcessPool:  # the worker died (out of memory, say): draw it here
-                    _, basis, lo, hi = views[-1]
-                    images.append(_shaded_image(verts, faces, basis, colours, lo, hi))
+                    images.append(self._image(k) if self._futures is None else self._futures[k].result())
+                except BrokenProcessPool:  # a worker died (out of memory, say): draw it here
+                    images.append(self._image(k))
         finally:
             self.close()
         fig, axes = _two_views((0.10, 0.80))

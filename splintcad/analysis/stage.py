@@ -105,7 +105,7 @@ def _analyse(state, jobs) -> dict:
         meshes = part_meshes(splint)
     else:
         meshes = {}
-    # The preview's side view is drawn in a worker process while the print plan is made here.
+    # The preview's views are drawn in worker processes while the print plan is made here.
     preview = pictures.PreviewJob(state.scan, meshes, state.axis.direction, dorsal,
                                   "parts on the skin" if meshes else "skin")
     try:
