@@ -381,3 +381,35 @@ def test_merge_rechecks_a_jobs_faces_where_another_job_raised_a_tolerance():
     builder.UpdateEdge(edge, 2 * tol)  # another job raised it
     with pytest.raises(LocalSplitError, match="edges put back"):
         _recheck([(None, [face], [(edge, tol)])])
+
+
+def test_holders_placed_beside_the_solid_are_the_ones_placed_in_the_stage(tube_splint, monkeypatch):
+    """A HolderJob started on the lattice, skin and bars (in a forked process) gives the parts and the
+    report make_splint gives placing the holders itself; one started on other inputs does not serve."""
+    from dataclasses import replace
+
+    from splintcad.brep.occ import from_binary, to_binary
+    from splintcad.brep.workers import WORKERS_ENV
+    from splintcad.parts.splint import HolderJob
+
+    monkeypatch.setenv(WORKERS_ENV, "2")
+    lattice, solid, _ = tube_splint
+    _, axis, skin = lifted_tube()
+    params = DesignParams(holders_per_side=2)
+    data = to_binary(solid.part.wrapped)
+
+    def fresh():  # a split raises tolerances and adds curves on its input's edges
+        return replace(solid, part=bd.Part(from_binary(data)))
+
+    job = HolderJob(lattice, axis, skin, params, solid.bars)
+    assert job.serves(lattice, skin, params, solid.bars, None, None)
+    assert not job.serves(lattice, skin, DesignParams(holders_per_side=3), solid.bars, None, None)
+    early = make_splint(lattice, axis, skin, params, solid=fresh(), holders=job)
+    assert job._pool is None  # its process ended
+    late = make_splint(lattice, axis, skin, params, solid=fresh())
+    assert [to_binary(p.wrapped) for p in early.parts] == [to_binary(p.wrapped) for p in late.parts]
+    assert early.report["holders"] == late.report["holders"]
+    other = HolderJob(lattice, axis, skin, DesignParams(holders_per_side=1), solid.bars)
+    assert not other.serves(lattice, skin, params, solid.bars, None, None)
+    other.close()  # what make_splint does with it: its process ended at once
+    assert other._pool is None
