@@ -7,6 +7,7 @@ from tube_lattice import tube
 
 from splintcad.errors import StageError
 from splintcad.parts.holders import (
+    UNDERSIDE_GAP_MM,
     axial_positions,
     bars_under,
     conform,
@@ -94,13 +95,13 @@ def _fitted(setup, skin, per_side=2):
 
 
 def test_conformal_holders_follow_the_skin_and_touch_bars(setup):
-    """On the tube the underside follows the skin 0.5 mm off it: planar triangles on nodes 3 mm apart,
-    which leave at most their sagitta (3^2 / (8 x 23.5) = 0.05 mm, and twice that across a diagonal) above it."""
+    """On the tube the underside follows the skin 0.5 mm off it: planar triangles in strips across the
+    tube (straight along it), as few as keep within UNDERSIDE_GAP_MM of the offset surface."""
     lattice, axis, skin, h = setup
     sd = SkinDistance.of(skin)
     for q, part, facts in _fitted(setup, sd):
         assert q.bars_touched >= 1 and q.slide_mm == 0
-        assert facts["underside"] == "mesh" and facts["underside_gap_mm"] < 0.2
+        assert facts["underside"] == "mesh" and facts["underside_gap_mm"] <= UNDERSIDE_GAP_MM
         assert facts["measured_skin_clearance_mm"] == pytest.approx(0.5, abs=0.05)
         assert part_skin_clearance(part, sd) >= 0.45
         assert len(part.solids()) == 1 and part.is_valid
@@ -169,3 +170,20 @@ def test_mirrored_screw_block_is_the_other_countersink_side():
     assert hole_radii(flip) == hole_radii(built)
     assert flip.y_extent_mm == pytest.approx(built.y_extent_mm, abs=1e-9)
     assert (flip.x_extent_mm, flip.z_extent_mm, flip.hardware) == (built.x_extent_mm, built.z_extent_mm, built.hardware)
+
+
+def test_the_underside_triangles_keep_within_the_gap_and_are_few_where_the_skin_is_simple():
+    """A cylinder along x: strips (two node rows along the axis), within UNDERSIDE_GAP_MM above the
+    heights and never below them; a bump adds rows and columns round it."""
+    from splintcad.parts.holders import underside_mesh, underside_z
+
+    gx, gy = np.meshgrid(np.linspace(-7, 7, 15), np.linspace(-9, 9, 19), indexing="ij")
+    tube = np.sqrt(23.5 ** 2 - gy ** 2) - 23.5
+    fit = underside_mesh(gx, gy, tube)
+    assert len(fit["x"]) == 2 and 3 <= len(fit["y"]) <= 8
+    z = underside_z(fit, gx, gy)
+    assert np.all(z >= tube - 1e-12) and fit["gap_mm"] == pytest.approx(np.max(z - tube)) and fit["gap_mm"] <= UNDERSIDE_GAP_MM
+    bump = tube + 1.5 * np.exp(-((gx - 2) ** 2 + (gy + 3) ** 2) / 4)
+    fit = underside_mesh(gx, gy, bump)
+    assert len(fit["x"]) > 2
+    assert np.all(underside_z(fit, gx, gy) >= bump - 1e-12) and fit["gap_mm"] <= UNDERSIDE_GAP_MM

@@ -443,8 +443,9 @@ def underside_cylinder(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> dict:
     return {"kind": "plane", "z0": a + lift, "slope": b, "slope_y": c, "gap_mm": float(np.max(model + lift - z))}
 
 
-#: Spacing (mm) of the nodes of a holder's triangulated underside (every third grid point).
-UNDERSIDE_NODE_STEP = 3
+#: A holder's triangulated underside sits at most this far (mm, along local z) above the skin's offset
+#: surface at the points of its fitting grid: its nodes' rows and columns are added until it does.
+UNDERSIDE_GAP_MM = 0.25
 
 
 def _tin_z(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -459,22 +460,45 @@ def _tin_z(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, x: np.ndarray, y: np.
     return np.where(s >= t, z00 + s * (z10 - z00) + t * (z11 - z10), z00 + s * (z11 - z01) + t * (z01 - z00))
 
 
-def underside_mesh(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray, step: int = UNDERSIDE_NODE_STEP) -> dict:
-    """The triangulated underside over the local grid heights gz at (gx, gy), never below them.
+def _tin_gap(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray, ix: list, iy: list) -> tuple[float, np.ndarray]:
+    """(gap, deviation) of the triangles on grid rows ``ix`` and columns ``iy``: the deviation gz - TIN
+    at every grid point; the gap its range, how far above a grid height the TIN sits once raised to
+    clear them all."""
+    dev = gz - _tin_z(gx[ix, 0], gy[0, iy], gz[np.ix_(ix, iy)], gx, gy)
+    return float(dev.max() - dev.min()), dev
 
-    Nodes on every ``step``-th grid point (and the last), planar triangles between; the whole
-    surface is raised until no grid height is above it. Planar faces keep the fuse with the
-    bars' cylinders and spheres cheap (their intersections are conics), and the nodes follow the
-    skin both round and along the limb. Returns ``{"kind": "mesh", "x", "y", "z"}`` (node
-    coordinates, mm) and ``"gap_mm"``: the largest distance (along z) left above a grid height.
+
+def underside_mesh(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray, gap_mm: float = UNDERSIDE_GAP_MM) -> dict:
+    """The triangulated underside over the local grid heights gz at (gx, gy): never below them and at
+    most ``gap_mm`` above them.
+
+    Nodes on some grid rows and columns, planar triangles between. From the four corners, the row
+    or the column through the grid point farthest from the triangles is added (whichever leaves the
+    smaller gap) until the triangles, raised to clear every grid height, stay within ``gap_mm`` of
+    them: so the nodes follow the skin round and along the limb, densely only where it bends (a
+    limb straight along its axis gets strips across it). Few planar faces keep the fuse with the
+    bars' cylinders and spheres cheap: their intersections are conics, and each face a bar crosses
+    is one more. Returns ``{"kind": "mesh", "x", "y", "z"}`` (node coordinates, mm) and
+    ``"gap_mm"``: the largest distance (along z) left above a grid height.
     """
     nx, ny = gz.shape
-    ix = np.unique(np.r_[np.arange(0, nx, step), nx - 1])
-    iy = np.unique(np.r_[np.arange(0, ny, step), ny - 1])
+    ix, iy = [0, nx - 1], [0, ny - 1]
+    gap, dev = _tin_gap(gx, gy, gz, ix, iy)
+    while gap > gap_mm:
+        i, j = (int(k) for k in np.unravel_index(int(np.argmax(np.abs(dev))), dev.shape))
+        tries = []
+        if i not in ix:
+            rows = sorted(ix + [i])
+            tries.append((_tin_gap(gx, gy, gz, rows, iy), rows, iy))
+        if j not in iy:
+            cols = sorted(iy + [j])
+            tries.append((_tin_gap(gx, gy, gz, ix, cols), ix, cols))
+        if not tries:  # the farthest point is a node (the TIN passes through its nodes): nothing to add
+            break
+        (gap, dev), ix, iy = min(tries, key=lambda tr: tr[0][0])
     xs, ys = gx[ix, 0], gy[0, iy]
     zs = gz[np.ix_(ix, iy)].astype(float)
-    model = _tin_z(xs, ys, zs, gx, gy)
-    zs = zs + float(np.max(gz - model))
+    zs = zs + float(np.max(gz - _tin_z(xs, ys, zs, gx, gy)))
     return {"kind": "mesh", "x": xs, "y": ys, "z": zs, "gap_mm": float(np.max(_tin_z(xs, ys, zs, gx, gy) - gz))}
 
 
