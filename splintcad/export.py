@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import io
 import itertools
 import math
 import multiprocessing
 import os
 import re
+import struct
 import uuid
 import zipfile
 from collections.abc import Mapping
@@ -1043,13 +1045,52 @@ def export_3mf(shape_or_parts, path: str | os.PathLike, deflection_mm: float = S
     return write_3mf(meshes, path)
 
 
+#: The date every 3MF zip entry gets (2021-03-01 00:00 as MS-DOS date and time fields).
+_ZIP_DATE, _ZIP_TIME = ((2021 - 1980) << 9) | (3 << 5) | 1, 0
+
+
 def _fix_zip_dates(path: Path) -> None:
-    """Rewrite the zip with fixed entry dates, so the same model gives the same bytes."""
-    with zipfile.ZipFile(path) as archive:
-        entries = [(info, archive.read(info)) for info in archive.infolist()]
-    with zipfile.ZipFile(path, "w") as archive:
-        for info, data in entries:
-            # A fresh entry: lib3mf's carries ZIP64 sizes of its own compressed data.
+    """Rewrite the zip with fixed entry dates and plain (not ZIP64) headers, so the same model gives
+    the same bytes: each entry's compressed data is copied as it is (lib3mf's deflate), the headers
+    are written anew (:func:`zip_with_fixed_dates`)."""
+    data = path.read_bytes()
+    path.write_bytes(zip_with_fixed_dates(data))
+
+
+def zip_with_fixed_dates(data: bytes) -> bytes:
+    """The zip ``data`` with new local headers and central directory: fixed dates, no extra fields,
+    made by Unix, the entries' compressed bytes, CRCs, sizes, names and external attributes kept.
+    An archive this cannot copy (encrypted or 4 GB entries, not deflated or stored) is recompressed
+    by :mod:`zipfile` instead."""
+    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        infos = archive.infolist()
+        if any(i.flag_bits & 1 or i.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED)
+               or max(i.compress_size, i.file_size, i.header_offset) >= 0xFFFFFFFF for i in infos):
+            return _zip_recompressed(archive)
+    out, central = bytearray(), bytearray()
+    for info in infos:
+        name = info.filename.encode("utf-8")
+        at = info.header_offset
+        if data[at:at + 4] != b"PK\x03\x04":
+            raise StageError("3MF: lib3mf wrote a zip entry without its local header")
+        skip = 30 + sum(struct.unpack_from("<HH", data, at + 26))
+        raw = data[at + skip:at + skip + info.compress_size]
+        flags = 0x800 if info.flag_bits & 0x800 else 0  # UTF-8 names
+        fixed = (20, flags, info.compress_type, _ZIP_TIME, _ZIP_DATE, info.CRC, info.compress_size, info.file_size,
+                 len(name))
+        central += struct.pack("<IHHHHHHIIIHHHHHII", 0x02014B50, (3 << 8) | 20, *fixed, 0, 0, 0, 0,
+                               info.external_attr, len(out)) + name
+        out += struct.pack("<IHHHHHIIIHH", 0x04034B50, *fixed, 0) + name + raw
+    end = struct.pack("<IHHHHIIH", 0x06054B50, 0, 0, len(infos), len(infos), len(central), len(out), 0)
+    return bytes(out + central + end)
+
+
+def _zip_recompressed(archive: zipfile.ZipFile) -> bytes:
+    """The entries of ``archive`` written anew by :mod:`zipfile`, fixed dates, deflate level 1."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as new:
+        for info in archive.infolist():
             entry = zipfile.ZipInfo(info.filename, date_time=(2021, 3, 1, 0, 0, 0))
             entry.compress_type, entry.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
-            archive.writestr(entry, data, compresslevel=1)  # mesh text: level 1 is several times faster, a quarter larger
+            new.writestr(entry, archive.read(info), compresslevel=1)
+    return buf.getvalue()

@@ -1,5 +1,6 @@
 """Export: STEP names and units, watertight STL with absolute deflection, 3MF, weight."""
 
+import io
 import os
 import shutil
 import zipfile
@@ -12,7 +13,7 @@ from test_solid import cylinder_patch
 
 from splintcad.brep.solid import build_solid
 from splintcad.errors import StageError
-from splintcad.export import export_3mf, export_step, export_stl, weight_g
+from splintcad.export import export_3mf, export_step, export_stl, weight_g, zip_with_fixed_dates
 
 
 @pytest.fixture(scope="module")
@@ -411,3 +412,26 @@ def test_slivers_collapsed_by_the_float32_merge_are_dropped_and_the_mesh_stays_c
     assert len(kept) == len(ball.faces) and np.array_equal(ids, np.flatnonzero(~repeated))
     assert closed_surface(kept) == (True, 0)
     assert trimesh.Trimesh(mv, kept, process=False).is_watertight
+
+
+@pytest.mark.parametrize("method", [zipfile.ZIP_DEFLATED, zipfile.ZIP_STORED, zipfile.ZIP_BZIP2])
+def test_zip_dates_fixed_with_the_entries_as_they_are(method):
+    """zip_with_fixed_dates writes new headers around each entry's own compressed bytes (deflated or
+    stored; other methods are recompressed): the same contents, fixed dates, no extra fields, and the
+    same bytes whenever it is applied again."""
+    buf = io.BytesIO()
+    contents = {"3D/3dmodel.model": b"<model>" + b"1 2 3 " * 5000 + b"</model>", "[Content_Types].xml": b"<Types/>",
+                "_rels/.rels": b""}
+    with zipfile.ZipFile(buf, "w") as archive:
+        for name, data in contents.items():
+            info = zipfile.ZipInfo(name, date_time=(2030, 1, 2, 3, 4, 6))
+            info.compress_type, info.extra = method, b"\x55\x54\x05\x00\x01\x00\x00\x00\x00"
+            archive.writestr(info, data)
+    fixed = zip_with_fixed_dates(buf.getvalue())
+    with zipfile.ZipFile(io.BytesIO(fixed)) as archive:
+        assert archive.testzip() is None
+        assert {i.filename: archive.read(i) for i in archive.infolist()} == contents
+        assert all(i.date_time == (2021, 3, 1, 0, 0, 0) and i.extra == b"" for i in archive.infolist())
+        kinds = {i.compress_type for i in archive.infolist()}
+    assert kinds == ({zipfile.ZIP_DEFLATED} if method == zipfile.ZIP_BZIP2 else {method})
+    assert zip_with_fixed_dates(fixed) == fixed
