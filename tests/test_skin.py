@@ -107,3 +107,12 @@ def test_distance_along_bars_is_the_pointwise_distance(monkeypatch):
         monkeypatch.setattr(sd, "_sign", lambda p: (evaluated.append(len(p)), sign(p))[1])
         np.testing.assert_array_equal(sd.distance_along(pts), expected)
         assert sum(evaluated) < share * pts.size / 3
+        # Trial moves: ten bars from each of 40 ends, 1.5 mm off it, each row's sign from its end's.
+        ends = a[:40]
+        trials = ends[:, None] + rng.normal(0.0, 1.5, (40, 10, 3))
+        rows = trials.reshape(-1, 1, 3) + t[None, :, None] * rng.normal(0.0, 10.0, (400, 1, 3))
+        expected = sd.distance(rows.reshape(-1, 3)).reshape(400, 9)
+        evaluated.clear()
+        along = sd.distance_along(rows, before=ends, before_of=np.repeat(np.arange(40), 10))
+        np.testing.assert_array_equal(along, expected)
+        assert sum(evaluated) < share * rows.size / 3 and evaluated[0] <= 40  # the ends, once each

@@ -124,7 +124,8 @@ class SkinDistance:
             np.minimum(r, np.minimum(p - lo, hi - p).min(axis=1), out=r)
         return r
 
-    def distance_along(self, points: np.ndarray) -> np.ndarray:
+    def distance_along(self, points: np.ndarray, before: np.ndarray | None = None,
+                       before_of: np.ndarray | None = None) -> np.ndarray:
         """(k, s) signed distance (mm) of points along k polylines ((k, s, 3): bar centreline samples),
         the same as :meth:`distance` of them all.
 
@@ -132,7 +133,9 @@ class SkinDistance:
         takes the sign of the one before it when either lies within the other's free ball (a ball
         round a point that no face of the winding number's mesh enters, :meth:`_free_radius`), as
         the segment between them then crosses no face; along a bar clear of the skin that is its
-        first sample only.
+        first sample only. With ``before`` ((u, 3) points) and ``before_of`` ((k,) index into them),
+        polyline ``i`` starts from ``before[before_of[i]]`` so (trial moves of a bar's end: one
+        winding number for all the trials from one end).
         """
         pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64))
         k, s = pts.shape[:2]
@@ -145,8 +148,21 @@ class SkinDistance:
         start = np.ones((k, s), bool)
         start[:, 1:] = ~(np.maximum(free[:, :-1], free[:, 1:]) > step * (1 + 1e-9) + 1e-9)
         start = start.reshape(-1)
-        sign = self._sign(np.ascontiguousarray(flat[start]))[np.cumsum(start) - 1]
-        return (sign * d).reshape(k, s)
+        first = np.flatnonzero(start)  # where each run of one sign starts
+        inherit = np.zeros(len(first), bool)
+        if before is not None and len(before):
+            b = np.ascontiguousarray(np.asarray(before, dtype=np.float64).reshape(-1, 3))
+            of = np.asarray(before_of, np.int64)
+            b_free = self._free_radius(b, self._unsigned(b))
+            gap = np.linalg.norm(pts[:, 0] - b[of], axis=1)
+            linked = np.maximum(b_free[of], free[:, 0]) > gap * (1 + 1e-9) + 1e-9
+            inherit = (first % s == 0) & linked[first // s]
+        sign = np.empty(len(first))
+        if inherit.any():
+            used, back = np.unique(of[first[inherit] // s], return_inverse=True)
+            sign[inherit] = self._sign(np.ascontiguousarray(b[used]))[back.reshape(-1)]
+        sign[~inherit] = self._sign(np.ascontiguousarray(flat[first[~inherit]]))
+        return (sign[np.cumsum(start) - 1] * d).reshape(k, s)
 
     def query(self, points: np.ndarray, step_mm: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
         """(signed distance (n,), unit outward direction (n, 3)) of each point.
@@ -260,7 +276,7 @@ SEARCH_DIRECTIONS = 8
 
 def _bar_directions(skin: SkinDistance, nodes: np.ndarray, edges: np.ndarray, bar_radius: np.ndarray,
                     normal: np.ndarray, deep_dir: np.ndarray, trial_mm: np.ndarray,
-                    samples: int) -> tuple[np.ndarray, np.ndarray]:
+                    samples: int, now: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """((b, 3) unit direction to move each bar's two ends along, (b,) its gain: mm the bar's clearance
     rises per mm moved, 0.3-1).
 
@@ -291,12 +307,14 @@ def _bar_directions(skin: SkinDistance, nodes: np.ndarray, edges: np.ndarray, ba
     k = cands.shape[1]
     moved = nodes[edges][:, None, :, :] + trial_mm[:, None, None, None] * cands[:, :, None, :]  # (b, k, 2, 3)
     flat = moved.reshape(-1, 2, 3)
-    d, _ = _bar_distances(skin, flat.reshape(-1, 3), np.arange(2 * b * k).reshape(-1, 2),
-                          np.repeat(bar_radius, k), samples)
+    # Each trial bar from its end's place before the move (one winding number per end, not per trial).
+    d = skin.distance_along(bar_samples(flat[:, 0], flat[:, 1], samples), before=nodes[edges[:, 0]],
+                            before_of=np.repeat(np.arange(b), k)) - np.repeat(bar_radius, k)[:, None]
     score = np.where(valid, d.min(axis=1).reshape(b, k), -np.inf)
     best = np.argmax(score, axis=1)
-    now, _ = _bar_distances(skin, nodes, edges, bar_radius, samples)
-    gain = np.clip((score[np.arange(b), best] - now.min(axis=1)) / np.maximum(trial_mm, 1e-9), 0.3, 1.0)
+    if now is None:
+        now = _bar_distances(skin, nodes, edges, bar_radius, samples)[0].min(axis=1)
+    gain = np.clip((score[np.arange(b), best] - now) / np.maximum(trial_mm, 1e-9), 0.3, 1.0)
     return cands[np.arange(b), best], gain
 
 
@@ -353,7 +371,8 @@ def lift_nodes(nodes: np.ndarray, edges: np.ndarray, skin: SkinDistance, bar_rad
         normal[ends_at] = skin.query(nodes[ends_at])[1]
         _, deep_dir = skin.query(pts[bars, worst[bars]])
         bar_dir, gain = _bar_directions(skin, nodes, edges[bars], br[bars], normal, deep_dir,
-                                        np.minimum(target - bar_low[bars] + 0.02, step_mm), samples)
+                                        np.minimum(target - bar_low[bars] + 0.02, step_mm), samples,
+                                        now=bar_low[bars])
         ends = share[worst[bars]] * ((target - bar_low[bars]) / gain + 0.02)[:, None]  # (b, 2)
         move = _combine_demands(
             n, np.concatenate([low, edges[bars, 0], edges[bars, 1]]),
