@@ -337,6 +337,9 @@ def run_stages(state: BuildState, stages: list[Stage],
         report["timings_s"][name] = round(elapsed, 3)
         if progress:
             progress(f"[{name:>9}] {elapsed:6.2f} s  {_summary(name, state, facts)}")
+    if state.holders_job is not None:  # the stages ended before the splint stage took its holders
+        state.holders_job.close()
+        state.holders_job = None
     report_progress("build", len(stages), len(stages))
     return state, report
 

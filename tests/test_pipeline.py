@@ -126,3 +126,20 @@ def _without_times(value):
     if isinstance(value, list):
         return [_without_times(v) for v in value]
     return value
+
+
+def test_holders_placed_beside_the_solid_end_with_the_stages():
+    """A stage list that ends before the splint stage ends the holders' placement process too."""
+    from splintcad.params import DesignParams
+    from splintcad.pipeline import EXAMPLE, BuildState, run_stages
+
+    closed = []
+
+    class Job:
+        def close(self):
+            closed.append(True)
+
+    state = BuildState(EXAMPLE, DesignParams())
+    state.holders_job = Job()
+    state, _ = run_stages(state, [("noop", lambda s: {})], progress=None)
+    assert closed == [True] and state.holders_job is None

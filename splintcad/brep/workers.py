@@ -73,6 +73,10 @@ class WorkerPool(ProcessPoolExecutor):
         if not (aborting() or sys.exc_info()[0] is not None):
             super().shutdown(wait, cancel_futures=cancel_futures)
             return
+        self.terminate()
+
+    def terminate(self) -> None:
+        """End the workers now, whatever they are doing (their results are not wanted), and shut down."""
         processes = list((getattr(self, "_processes", None) or {}).values())
         # Executor.map cancels its futures when the caller is interrupted; Python 3.11's manager
         # thread would then fail on them (InvalidStateError) when it finds the workers gone.

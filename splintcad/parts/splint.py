@@ -371,9 +371,9 @@ class HolderJob:
         if self._pool is None:
             return
         if self._future is not None and not self._future.done():
-            for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
-                proc.terminate()
-        self._pool.shutdown(wait=True)
+            self._pool.terminate()
+        else:
+            self._pool.shutdown(wait=True)
         self._pool = None
 
 
