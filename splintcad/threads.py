@@ -4,8 +4,8 @@ The front end's heavy steps are C++ calls that release Python's lock (SciPy's
 distance transform and labelling, MeshLab's filters), so two of them run side
 by side in threads without the cost of forking a process. Each job computes
 the same thing whether it runs in a helper thread or here, so results do not
-depend on the number of threads. ``$SPLINTCAD_WORKERS`` (the variable that also
-sets the B-rep's worker processes, :data:`splintcad.brep.workers.WORKERS_ENV`)
+depend on the number of threads. ``$SPLINTCAD_WORKERS`` (:data:`WORKERS_ENV`,
+which also sets the B-rep's worker processes, :func:`splintcad.brep.workers.default_workers`)
 set to 1 runs every job here, one after the other.
 """
 
@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 WORKERS_ENV = "SPLINTCAD_WORKERS"
+"""Environment variable: threads of the front end and worker processes of the B-rep (a batch sets it per build)."""
 
 
 def threads() -> int:

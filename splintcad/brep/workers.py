@@ -9,7 +9,6 @@ inherit the imports (spawn would re-import OCP per worker, about 1-2 s).
 from __future__ import annotations
 
 import multiprocessing
-import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -20,6 +19,7 @@ from OCP.TopAbs import TopAbs_COMPOUND, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID
 from OCP.TopoDS import TopoDS, TopoDS_Iterator, TopoDS_Shape
 
 from ..guard import aborting, worker_init
+from ..threads import WORKERS_ENV, threads
 from .bars import BarSet
 from .mesh_check import CHECK_SEGMENTS, mesh_union_manifold
 from .occ import compound, subshapes
@@ -40,23 +40,14 @@ def current_bars() -> BarSet:
     return _BARS
 
 
-WORKERS_ENV = "SPLINTCAD_WORKERS"
-"""Environment variable that sets the default number of B-rep worker processes (a batch sets it per build)."""
-
-
 def default_workers() -> int:
-    """``$SPLINTCAD_WORKERS`` if set (at least 1), else ``min(2, cores)``.
+    """The B-rep's worker processes: :func:`splintcad.threads.threads` (``$SPLINTCAD_WORKERS``,
+    :data:`WORKERS_ENV`, if set, else ``min(2, cores)``).
 
-    A batch running several builds side by side sets it so that builds x
-    workers stays within the cores.
+    A batch running several builds side by side sets the variable so that
+    builds x workers stays within the cores.
     """
-    value = os.environ.get(WORKERS_ENV, "").strip()
-    if value:
-        try:
-            return max(1, int(value))
-        except ValueError:
-            pass  # not a number: the default
-    return min(2, os.cpu_count() or 1)
+    return threads()
 
 
 def _init_worker(bars: BarSet) -> None:
