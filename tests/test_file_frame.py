@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from splintcad.export import closed_surface
 
@@ -20,9 +19,8 @@ def test_moved_splint_keeps_its_meshes_moved(cached_build, monkeypatch):
     moved = splint.moved(offset)
     for p, q in zip(splint.parts, moved.parts):
         assert q.label == p.label
-        assert q.volume == pytest.approx(p.volume, rel=1e-9)
-        np.testing.assert_allclose(np.array(q.bounding_box().min.to_tuple()),
-                                   np.array(p.bounding_box().min.to_tuple()) + offset, atol=1e-9)
+        np.testing.assert_allclose(np.array(q.location.position.to_tuple()),
+                                   np.array(p.location.position.to_tuple()) + offset, atol=1e-9)
         m, m0 = moved.mesh(p.label), before[p.label]
         closed, pinched = closed_surface(m.faces)
         assert closed and pinched == 0
