@@ -19,8 +19,8 @@ def test_moved_splint_keeps_its_meshes_moved(cached_build, monkeypatch):
     moved = splint.moved(offset)
     for p, q in zip(splint.parts, moved.parts):
         assert q.label == p.label
-        np.testing.assert_allclose(np.array(q.location.position.to_tuple()),
-                                   np.array(p.location.position.to_tuple()) + offset, atol=1e-9)
+        np.testing.assert_allclose(np.array(tuple(q.location.position)),
+                                   np.array(tuple(p.location.position)) + offset, atol=1e-9)
         m, m0 = moved.mesh(p.label), before[p.label]
         closed, pinched = closed_surface(m.faces)
         assert closed and pinched == 0
