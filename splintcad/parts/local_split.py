@@ -51,7 +51,8 @@ from __future__ import annotations
 
 import multiprocessing
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -629,37 +630,34 @@ def _split_job(k: int) -> tuple:
 
 
 def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape,
-            vertices: TopTools_IndexedMapOfShape) -> tuple[_Kept, list, list]:
+            vertices: TopTools_IndexedMapOfShape) -> tuple[_Kept, list, list, Callable[[], None]]:
     """The parent's :class:`_Kept` of a job's result: its faces read back, with this process's own edges
-    and vertices of the local faces in place of their copies (their tolerances raised to the job's);
-    with the faces that got own edges or vertices, and each own edge and vertex with the tolerance the
-    job checked them at (see :func:`_recheck`)."""
+    and vertices of the local faces in place of their copies; with the faces that got own edges or
+    vertices, each own edge and vertex with the tolerance the job checked them at (see
+    :func:`_recheck`), and a function that then raises the own edges' and vertices' tolerances to the
+    job's and gives the own edges their curves on the new faces. Reading a job is the same whenever it
+    is done; that function changes the shared edges, so the jobs' are called in job order."""
     if out[0] == "error":
         raise LocalSplitError(out[1], out[2])
     _, data, links, meta = out
     comp = from_binary(data)
-    reshape, builder = BRepTools_ReShape(), BRep_Builder()
+    reshape = BRepTools_ReShape()
     copies = TopTools_IndexedMapOfShape()  # the copies of own edges, and the own edge of each
-    owners, seen = [], []
+    owners, seen, raises = [], [], []
     for (kind, known), rows in zip(((TopAbs_EDGE, edges), (TopAbs_VERTEX, vertices)), links):
         here = TopTools_IndexedMapOfShape()
         TopExp.MapShapes_s(comp, kind, here)
         for i, j, same, tol in rows:
             own, copy = known.FindKey(j), here.FindKey(i)
             reshape.Replace(copy, own if same else own.Reversed())
+            own = TopoDS.Edge_s(own) if kind == TopAbs_EDGE else TopoDS.Vertex_s(own)
             if kind == TopAbs_EDGE:
-                edge = TopoDS.Edge_s(own)
                 copies.Add(copy)
-                owners.append(edge)
-                seen.append((edge, tol))
-                if tol > BRep_Tool.Tolerance_s(edge):
-                    builder.UpdateEdge(edge, tol)
-            else:
-                vertex = TopoDS.Vertex_s(own)
-                seen.append((vertex, tol))
-                if tol > BRep_Tool.Tolerance_s(vertex):
-                    builder.UpdateVertex(vertex, tol)
+                owners.append(own)
+            seen.append((own, tol))
+            raises.append((kind == TopAbs_EDGE, own, tol))
     # An own edge needs its curve on each new face's surface (a copy read back: another handle).
+    curves = []  # (own edge as oriented, the curve(s) on the face, face)
     for face in _children(comp):
         face = TopoDS.Face_s(face)
         for e in subshapes(face, TopAbs_EDGE):
@@ -667,20 +665,31 @@ def _job_in(out: tuple, edges: TopTools_IndexedMapOfShape,
             if not k:
                 continue
             edge, own = TopoDS.Edge_s(e), owners[k - 1]
-            tol = BRep_Tool.Tolerance_s(own)
             if BRep_Tool.IsClosed_s(edge, face):
                 c1 = BRep_Tool.CurveOnSurface_s(TopoDS.Edge_s(edge.Oriented(TopAbs_FORWARD)), face, 0.0, 0.0)
                 c2 = BRep_Tool.CurveOnSurface_s(TopoDS.Edge_s(edge.Oriented(TopAbs_REVERSED)), face, 0.0, 0.0)
-                builder.UpdateEdge(TopoDS.Edge_s(own.Oriented(TopAbs_FORWARD)), c1, c2, face, tol)
+                curves.append((TopoDS.Edge_s(own.Oriented(TopAbs_FORWARD)), (c1, c2), face))
             else:
                 curve = BRep_Tool.CurveOnSurface_s(edge, face, 0.0, 0.0)
                 if curve is not None:
-                    builder.UpdateEdge(own, curve, face, tol)
+                    curves.append((own, (curve,), face))
     copied = _children(comp)
     faces = [TopoDS.Face_s(f) for f in _children(reshape.Apply(comp))]
     changed = [f for f, c in zip(faces, copied) if not f.IsSame(c)]
+
+    def put() -> None:
+        builder = BRep_Builder()
+        for is_edge, own, tol in raises:
+            if tol > BRep_Tool.Tolerance_s(own):
+                if is_edge:
+                    builder.UpdateEdge(own, tol)
+                else:
+                    builder.UpdateVertex(own, tol)
+        for own, on_face, face in curves:
+            builder.UpdateEdge(own, *on_face, face, BRep_Tool.Tolerance_s(own))
+
     a, b = meta.pieces, meta.pieces + meta.caps[0]
-    return replace(meta, pieces=faces[:a], caps=[faces[a:b], faces[b:]]), changed, seen
+    return replace(meta, pieces=faces[:a], caps=[faces[a:b], faces[b:]]), changed, seen, put
 
 
 def _recheck(merged: list[tuple[_Kept, list, list]]) -> None:
@@ -702,25 +711,35 @@ def _children(shape: TopoDS_Shape) -> list:
     return out
 
 
-def _run_jobs(count: int) -> list[tuple]:
+def _run_jobs(count: int, edges: TopTools_IndexedMapOfShape,
+              vertices: TopTools_IndexedMapOfShape) -> tuple[list[tuple[_Kept, list, list]], float]:
     """:func:`_split_job` 0 .. count-1, each in a process forked for it alone (so no job sees what
-    another's fuse did to the shapes), at most ``default_workers()`` at a time; results in order."""
+    another's fuse did to the shapes), at most ``default_workers()`` at a time: their :func:`_job_in`
+    (read as each is done, while the others run; put in place in job order) and the wall time (s)
+    until the last was done."""
+    t = time.perf_counter()
     workers = max(1, default_workers())
     results: list = [None] * count
-    pending, running = list(range(count)), []
+    pending, running, done = list(range(count)), {}, 0.0
     try:
         while pending or running:
             while pending and len(running) < workers:
                 k = pending.pop(0)
                 pool = fork_pool(1)
-                running.append((k, pool, pool.submit(_split_job, k)))
-            k, pool, future = running.pop(0)
-            results[k] = future.result()
-            pool.shutdown()
+                running[pool.submit(_split_job, k)] = (k, pool)
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in sorted(finished, key=lambda f: running[f][0]):
+                k, pool = running.pop(future)
+                out = future.result()
+                done = time.perf_counter() - t
+                pool.shutdown()
+                results[k] = _job_in(out, edges, vertices)
     finally:
-        for _, pool, _ in running:
+        for _, pool in running.values():
             pool.shutdown()
-    return results
+    for _, _, _, put in results:
+        put()
+    return [r[:3] for r in results], done
 
 
 def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Shape],
@@ -784,15 +803,12 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
                 "bars": bars, "p0": p0, "n": n, "half": half, "size": size, "known": known,
                 "edges": edges, "vertices": vertices}
         try:
-            outs = _run_jobs(len(plan))
+            merged, times["jobs"] = _run_jobs(len(plan), edges, vertices)
         finally:
             _JOB = None
-        times["jobs"] = time.perf_counter() - t
-        t = time.perf_counter()
-        merged = [_job_in(out, edges, vertices) for out in outs]
         _recheck(merged)
         kept = [k for k, _, _ in merged]
-        times["merge"] = time.perf_counter() - t
+        times["merge"] = time.perf_counter() - t - times["jobs"]
     for k in kept:
         for name, v in k.seconds.items():
             times[name] = max(times.get(name, 0.0), v)  # the longest job's (they run side by side)

@@ -511,7 +511,7 @@ def make_splint(
     dropped = sum(sum(v) for v in cut["dropped"].values())
     # No common volume: each part lies wholly on its side of the gap (exact distances from the plane;
     # after a local split, of the faces it made: the others lie beyond the gap by their boxes).
-    apart = ({k: face_separation(near[k].faces, plane, sign)
+    apart = ({k: face_separation(near[k].faces, plane, sign, near[k].boxes)
               for k, sign in zip(PART_NAMES, (1, -1))} if cut["method"] == "local"
              else {k: separation(cut["near"][k], plane) for k in PART_NAMES})
     half_gap = 0.5 * params.split_gap_mm

@@ -28,9 +28,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from OCP.BRep import BRep_Tool
+from OCP.BRepAdaptor import BRepAdaptor_Curve
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse, BRepAlgoAPI_Splitter
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
+from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Line
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
+from OCP.TopExp import TopExp
 from OCP.TopoDS import TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 
@@ -238,14 +242,16 @@ def separation(shape: TopoDS_Shape, plane: SplitPlane) -> float:
     return float(np.copysign(dist.Value(), side))
 
 
-def face_separation(faces: Sequence[TopoDS_Shape], plane: SplitPlane, side: int) -> float:
+def face_separation(faces: Sequence[TopoDS_Shape], plane: SplitPlane, side: int,
+                    boxes: np.ndarray | None = None) -> float:
     """:func:`separation` of the part that ``faces`` bound on ``side`` (+1 top, -1 bottom), exact, doing
     the costly distance only where it can decide: a planar face parallel to the split plane lies at
     the distance of any of its points, and a face whose bounding box keeps farther than the nearest of
     those cannot be nearer. Of the rest, a face of a plane, cylinder or cone comes nearest on its
     boundary (the height over the plane is linear along the surface's straight lines), a sphere on its
     boundary or at its point nearest the plane, if that lies in the face; lines, circles and ellipses
-    are measured in closed form (:func:`_edge_low`). BRepExtrema measures the faces left."""
+    are measured in closed form (:func:`_edge_low`, once per edge). BRepExtrema measures the faces left.
+    ``boxes``: the faces' boxes ((n, 6) mm, :func:`face_boxes`), if made already."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepAdaptor import BRepAdaptor_Surface
     from OCP.BRepTopAdaptor import BRepTopAdaptor_FClass2d
@@ -255,12 +261,13 @@ def face_separation(faces: Sequence[TopoDS_Shape], plane: SplitPlane, side: int)
     from OCP.TopAbs import TopAbs_EDGE, TopAbs_OUT, TopAbs_VERTEX
     from OCP.TopExp import TopExp_Explorer
     from OCP.TopoDS import TopoDS
+    from OCP.TopTools import TopTools_IndexedMapOfShape
 
     faces = list(faces)
     n, p0 = np.asarray(plane.normal, float), np.asarray(plane.point, float)
     nearest = float("inf")
-    rest, kinds = [], []
-    for f in faces:
+    rest, kinds, which = [], [], []
+    for k, f in enumerate(faces):
         surface = BRepAdaptor_Surface(f)
         kind = surface.GetType()
         if kind == GeomAbs_Plane:
@@ -271,17 +278,25 @@ def face_separation(faces: Sequence[TopoDS_Shape], plane: SplitPlane, side: int)
                 continue
         rest.append(f)
         kinds.append((kind, surface))
+        which.append(k)
     if rest:
-        boxes = face_boxes(rest)
+        boxes = face_boxes(rest) if boxes is None else np.asarray(boxes, float).reshape(-1, 6)[which]
         centre, extent = 0.5 * (boxes[:, :3] + boxes[:, 3:]), 0.5 * (boxes[:, 3:] - boxes[:, :3])
         low = side * ((centre - plane.point) @ plane.normal) - extent @ np.abs(plane.normal)
         measure = []  # faces for BRepExtrema
+        seen, lows = TopTools_IndexedMapOfShape(), []  # the edges measured, and their lows
         for f, (kind, surface), lo in zip(rest, kinds, low.tolist()):
             if lo >= nearest:
                 continue
             value = None
             if kind in (GeomAbs_Plane, GeomAbs_Cylinder, GeomAbs_Cone, GeomAbs_Sphere):
-                edges = [_edge_low(TopoDS.Edge_s(e), n, p0, side) for e in subshapes(f, TopAbs_EDGE)]
+                edges = []
+                for e in subshapes(f, TopAbs_EDGE):  # an edge bounds two of the faces: measured once
+                    i = seen.FindIndex(e)
+                    if not i:
+                        i = seen.Add(e)
+                        lows.append(_edge_low(TopoDS.Edge_s(e), n, p0, side))
+                    edges.append(lows[i - 1])
                 if edges and all(e is not None for e in edges):
                     value = min(edges)
                     if kind == GeomAbs_Sphere:
@@ -308,12 +323,6 @@ def _edge_low(edge, normal: np.ndarray, point: np.ndarray, side: int) -> float |
     """The least height (mm, times ``side``) over the plane (``normal``, ``point``) along a line, circle
     or ellipse edge, exact (an arc's ``h0 + A cos t + B sin t`` at its minimum, if in its range, or
     an end), or at a degenerate edge's point; None for other curves."""
-    from OCP.BRepAdaptor import BRepAdaptor_Curve
-    from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Line
-
-    from OCP.BRep import BRep_Tool
-    from OCP.TopExp import TopExp
-
     def height(p) -> float:
         return side * float((np.array(p.Coord()) - point) @ normal)
 
