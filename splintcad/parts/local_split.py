@@ -256,15 +256,16 @@ def _components(faces: list, holder_boxes: np.ndarray | None = None) -> list[lis
     rows, cols, bad = [], [], []
     for i in range(1, uses.Extent() + 1):
         around = uses.FindFromIndex(i)
+        count = around.Extent()
+        if count == 2:
+            rows.append(index.FindIndex(around.First()) - 1)
+            cols.append(index.FindIndex(around.Last()) - 1)
+            continue
         edge = TopoDS.Edge_s(uses.FindKey(i))
-        if around.Extent() == 1 and BRep_Tool.Degenerated_s(edge):
+        if count == 1 and BRep_Tool.Degenerated_s(edge):
             continue
-        if around.Extent() != 2:
-            curve = BRepAdaptor_Curve(edge)
-            bad.append((around.Extent(), curve.Value(0.5 * (curve.FirstParameter() + curve.LastParameter())).Coord()))
-            continue
-        rows.append(index.FindIndex(around.First()) - 1)
-        cols.append(index.FindIndex(around.Last()) - 1)
+        curve = BRepAdaptor_Curve(edge)
+        bad.append((count, curve.Value(0.5 * (curve.FirstParameter() + curve.LastParameter())).Coord()))
     if bad:
         at = np.array([p for _, p in bad])
         near = _holders_at(holder_boxes, at)
