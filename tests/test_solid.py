@@ -391,3 +391,30 @@ def test_validity_checked_in_parts_is_brepchecks_verdict(case):
     for workers in (1, 2, 3):
         assert check_valid(shape, workers) == want
     assert check_valid(solids_of(shape)[0], 2) == bool(BRepCheck_Analyzer(solids_of(shape)[0], True).IsValid())
+
+
+def test_a_failed_check_ends_the_worker_still_computing_the_mesh_union(monkeypatch):
+    """The hubs route leaves the final check's mesh union running in a worker while the solid is
+    checked: when the check refuses the solid, that worker is ended, not waited for, and no
+    process outlives the build."""
+    import multiprocessing
+
+    from splintcad.brep import solid as solid_module
+    from splintcad.errors import StageError
+
+    monkeypatch.setattr(solid_module, "check_valid", lambda shape, workers=1: False)
+    with pytest.raises(StageError, match="not valid"):
+        build_solid(cylinder_patch(3, 3), method="hubs", workers=2)
+    assert multiprocessing.active_children() == []
+
+
+def test_the_mesh_union_computed_by_a_worker_is_the_one_computed_here(small):
+    """The pending mesh union (a worker's, queued behind the hubs) is the same as this process's."""
+    from splintcad.brep.workers import PendingMesh, install_bars, mesh_union_volume, worker_pool
+
+    lattice, res = small
+    bars = res.bars
+    install_bars(bars)
+    here = mesh_union_volume()
+    assert PendingMesh(worker_pool(bars, 2)).result() == here == PendingMesh(None).result()
+    assert res.mesh_volume_mm3 == here[0]

@@ -63,7 +63,7 @@ from .hub_faces import NotDirect, hub_faces
 from .hub_plan import bar_frames, envelope_reach, plan_clusters, plan_cuts, plan_tilted_cuts
 from .mesh_check import CHECK_SEGMENTS, VOLUME_TOLERANCE, mesh_of_segments
 from .occ import compound, from_binary, fuse, solids_of, subshapes, to_binary, volume_and_centre
-from .workers import current_bars, mesh_union_volume, worker_pool
+from .workers import PendingMesh, current_bars, worker_pool
 
 SEW_TOLERANCE_MM = 1e-6
 """Sewing tolerance: the shared cut circles are the same curve, so tiny."""
@@ -371,17 +371,31 @@ class HubsResult:
     Attributes:
         shape: a compound of the sewn solids.
         volume_mm3: its volume, summed over its faces (:func:`face_volume`).
-        mesh_volume_mm3, mesh_pieces: volume and pieces of the mesh union of all bars, for the final check.
+        mesh: the mesh union of all bars for the final check, maybe still being computed by a
+            worker (:attr:`mesh_volume_mm3` and :attr:`mesh_pieces` wait for it).
         timing: counts and times of the route (clusters, cluster_nodes, direct_hubs, plan_s, hubs_s, sew_s...).
         face_volumes: what each face of ``shape`` (``subshapes`` order) adds to the volume, or None.
     """
 
     shape: TopoDS_Shape
     volume_mm3: float
-    mesh_volume_mm3: float
-    mesh_pieces: int
+    mesh: PendingMesh
     timing: dict
     face_volumes: np.ndarray | None = None
+
+    @property
+    def mesh_volume_mm3(self) -> float:
+        """Volume of the mesh union of all bars (mm^3), waiting for it."""
+        return self.mesh.result()[0]
+
+    @property
+    def mesh_pieces(self) -> int:
+        """Connected pieces of the mesh union of all bars, waiting for it."""
+        return self.mesh.result()[1]
+
+    def close(self) -> None:
+        """End the worker still computing the mesh union, if any (the result is not wanted)."""
+        self.mesh.close()
 
 
 def run_cluster(job: ClusterJob) -> ClusterResult:
@@ -589,17 +603,17 @@ def fuse_hubs(bars: BarSet, workers: int,
     (:mod:`splintcad.brep.hub_faces`) and larger ones from such hubs' faces split
     where they cross (:func:`_cluster_union`); what cannot be built so is
     fused (:func:`run_cluster`). All of it runs in ``workers`` processes, in a
-    fixed order (deterministic), and one worker computes the mesh union of
-    everything for the final check meanwhile.
+    fixed order (deterministic); the mesh union of everything for the final check is
+    queued behind them (:class:`~splintcad.brep.workers.PendingMesh`), still running while
+    this process sews and the solid is checked.
     """
-    # The pool first: one worker computes the mesh union while this process plans.
     pool = worker_pool(bars, workers)
+    mesh = None
 
     def run(fn, jobs):
         return map(fn, jobs) if pool is None else pool.map(fn, jobs, chunksize=1)
 
     try:
-        mesh_future = None if pool is None else pool.submit(mesh_union_volume)
         t = time.perf_counter()
         cut, tilt = plan_tilted_cuts(bars, plan_cuts(bars))
         label = plan_clusters(bars, cut, tilt=tilt)
@@ -615,24 +629,28 @@ def fuse_hubs(bars: BarSet, workers: int,
         fused_done = run(run_cluster, [ClusterJob(clusters[c], cut, direct, tilt) for c in fused])
         nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)
         batches = [nodes[i:i + DIRECT_BATCH] for i in range(0, len(nodes), DIRECT_BATCH)]
-        direct_done = list(track(run(run_direct, [DirectJob(b, cut, tilt) for b in batches]), "hubs",
-                                 sizes=[len(b) for b in batches]))
+        direct_jobs = run(run_direct, [DirectJob(b, cut, tilt) for b in batches])
+        # Queued behind the hubs: the first worker they leave computes it while this process sews and checks.
+        mesh = PendingMesh(pool)
+        direct_done = list(track(direct_jobs, "hubs", sizes=[len(b) for b in batches]))
         refused = [n for d in direct_done for n in d.refused]
         timing["direct_hubs"] = len(nodes) - len(refused)
         parts = list(track(fused_done, "clusters", total=len(fused))) + list(run(run_cluster, [ClusterJob(np.array([n]), cut, False, tilt)
                                                           for n in refused]))
         timing["cluster_direct_hubs"] = sum(p.direct_hubs for p in parts)
         timing["union_clusters"] = sum(p.way == "faces" for p in parts)
-        mesh = mesh_union_volume() if mesh_future is None else mesh_future.result()
         timing["hubs_s"] = round(time.perf_counter() - t, 2)
-    finally:
-        if pool is not None:
-            pool.shutdown()
-    t = time.perf_counter()
-    faces = [f for d in direct_done for f in subshapes(from_binary(d.brep), TopAbs_FACE)]
-    shape, sew, added = _sew([from_binary(p.brep) for p in parts], faces)
-    volume = sum(p.face_volume_mm3 for p in parts) + sum(d.face_volume_mm3 for d in direct_done)
-    per_face = [v for p in parts for v in p.sewn_face_volumes] + [v for d in direct_done for v in d.face_volumes]
-    timing["sew_s"] = round(time.perf_counter() - t, 2)
-    return HubsResult(shape, volume, mesh[0], mesh[1], timing,
-                      sewn_volumes(shape, sew, added, per_face) if len(per_face) == len(added) else None)
+        t = time.perf_counter()
+        faces = [f for d in direct_done for f in subshapes(from_binary(d.brep), TopAbs_FACE)]
+        shape, sew, added = _sew([from_binary(p.brep) for p in parts], faces)
+        volume = sum(p.face_volume_mm3 for p in parts) + sum(d.face_volume_mm3 for d in direct_done)
+        per_face = [v for p in parts for v in p.sewn_face_volumes] + [v for d in direct_done for v in d.face_volumes]
+        timing["sew_s"] = round(time.perf_counter() - t, 2)
+        return HubsResult(shape, volume, mesh, timing,
+                          sewn_volumes(shape, sew, added, per_face) if len(per_face) == len(added) else None)
+    except BaseException:
+        if mesh is not None:
+            mesh.close()
+        elif pool is not None:
+            pool.shutdown()  # an exception on its way: the workers are ended (WorkerPool)
+        raise

@@ -165,13 +165,15 @@ def build_solid(
     want_solids = bars.components()
     failures: list[str] = []
     for label, route in strategies(method, leaf_size, workers):
+        result = None
         try:
             result = route(bars)
-            shape, vol, mv, mesh_parts = result.shape, result.volume_mm3, result.mesh_volume_mm3, result.mesh_pieces
+            shape, vol = result.shape, result.volume_mm3
             checked = time.perf_counter()
             if not check_valid(shape, workers):
                 raise StageError("BRepCheck_Analyzer: the fused solid is not valid")
             checked = round(time.perf_counter() - checked, 2)
+            mv, mesh_parts = result.mesh_volume_mm3, result.mesh_pieces  # a worker may still be computing it
             solids = len(solids_of(shape))
             # Bars of non-adjacent nodes may overlap (thin triangles), so the
             # mesh union's pieces, not the graph's components, say how many
@@ -185,6 +187,9 @@ def build_solid(
         except Exception as exc:  # OCCT raises Standard_Failure, workers may die: try the next way
             failures.append(f"{label}: {type(exc).__name__}: {exc}")
             continue
+        finally:
+            if result is not None:
+                result.close()  # a mesh union still running is not wanted: its worker ends
         part = Part(shape)
         part.label = "splint"
         return SolidResult(part, vol, mv, solids, True, bars, time.perf_counter() - t0, label, tuple(failures),

@@ -60,6 +60,9 @@ class TreeResult:
     mesh_pieces: int
     timing: dict
 
+    def close(self) -> None:
+        """Nothing to end: the tree's workers are done when it is returned."""
+
 
 def run_job(job: FuseJob) -> FuseOutcome:
     """Worker: fuse one leaf or merge and check it.

@@ -123,6 +123,37 @@ def mesh_union_volume() -> tuple[float, int]:
     return mesh.volume(), len(mesh.decompose())
 
 
+class PendingMesh:
+    """The final check's mesh union of all bars (:func:`mesh_union_volume`), computed by a worker of
+    ``pool`` after the jobs queued before it (so it fills the core this process leaves idle while it
+    sews and checks the solid), or here when there is no pool. :meth:`result` waits for it and
+    ends the pool; :meth:`close` ends the pool without waiting (the solid failed: not wanted)."""
+
+    def __init__(self, pool: ProcessPoolExecutor | None):
+        self._pool = pool
+        self._future = None if pool is None else pool.submit(mesh_union_volume)
+        self._value: tuple[float, int] | None = None
+
+    def result(self) -> tuple[float, int]:
+        """(volume mm^3, pieces) of the mesh union."""
+        if self._value is None:
+            try:
+                self._value = mesh_union_volume() if self._future is None else self._future.result()
+            finally:
+                self.close()
+        return self._value
+
+    def close(self) -> None:
+        """End the pool: at once while the mesh union still runs, else once its result is in."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        if self._future is not None and not self._future.done() and isinstance(pool, WorkerPool):
+            pool.terminate()
+        else:
+            pool.shutdown()
+
+
 _TO_CHECK: dict[int, tuple] = {}
 """Per :func:`check_valid` call, the faces to check and an event the first worker job sets when it
 starts: forked workers inherit them (nothing is sent)."""
