@@ -32,6 +32,7 @@ whole solid. A failure raises :class:`~splintcad.errors.StageError`.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass
 
@@ -594,6 +595,12 @@ def run_direct(job: DirectJob) -> DirectResult:
 DIRECT_BATCH = 8
 """One-node hubs per worker job: enough that a job's overhead (passing binary BRep) is small beside building them."""
 
+MESH_AFTER = 0.75
+"""Fraction of the one-node hub jobs queued before the final check's mesh union (the rest after it).
+It takes about half as long as all the hubs, so this way it runs beside the last hubs, the sewing
+and the check, and ends with them rather than alone after them (or stealing a core from the hubs
+when queued first)."""
+
 
 def fuse_hubs(bars: BarSet, workers: int,
               direct: bool = True) -> HubsResult:
@@ -604,8 +611,8 @@ def fuse_hubs(bars: BarSet, workers: int,
     where they cross (:func:`_cluster_union`); what cannot be built so is
     fused (:func:`run_cluster`). All of it runs in ``workers`` processes, in a
     fixed order (deterministic); the mesh union of everything for the final check is
-    queued behind them (:class:`~splintcad.brep.workers.PendingMesh`), still running while
-    this process sews and the solid is checked.
+    queued behind most of them (:data:`MESH_AFTER`, :class:`~splintcad.brep.workers.PendingMesh`),
+    still running while this process sews and the solid is checked.
     """
     pool = worker_pool(bars, workers)
     mesh = None
@@ -629,10 +636,13 @@ def fuse_hubs(bars: BarSet, workers: int,
         fused_done = run(run_cluster, [ClusterJob(clusters[c], cut, direct, tilt) for c in fused])
         nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)
         batches = [nodes[i:i + DIRECT_BATCH] for i in range(0, len(nodes), DIRECT_BATCH)]
-        direct_jobs = run(run_direct, [DirectJob(b, cut, tilt) for b in batches])
-        # Queued behind the hubs: the first worker they leave computes it while this process sews and checks.
+        # The mesh union is queued behind most of the hubs: one worker computes it while the other
+        # builds the last of them, and it runs on while this process sews and checks the solid.
+        head = int(round(MESH_AFTER * len(batches)))
+        first = run(run_direct, [DirectJob(b, cut, tilt) for b in batches[:head]])
         mesh = PendingMesh(pool)
-        direct_done = list(track(direct_jobs, "hubs", sizes=[len(b) for b in batches]))
+        rest = run(run_direct, [DirectJob(b, cut, tilt) for b in batches[head:]])
+        direct_done = list(track(itertools.chain(first, rest), "hubs", sizes=[len(b) for b in batches]))
         refused = [n for d in direct_done for n in d.refused]
         timing["direct_hubs"] = len(nodes) - len(refused)
         parts = list(track(fused_done, "clusters", total=len(fused))) + list(run(run_cluster, [ClusterJob(np.array([n]), cut, False, tilt)
