@@ -718,15 +718,18 @@ _GAUSS = np.polynomial.legendre.leggauss(16)
 """Gauss-Legendre nodes and weights on [-1, 1] for :func:`_integrate`."""
 
 
-def _integrate(f, a: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
+def _integrate(f, a: np.ndarray, b: np.ndarray, tol: float | np.ndarray) -> np.ndarray:
     """(p, k) int_a^b f(u, i) du over each of the p intervals (a, b), f vectorised ((n,) or (n, k)
     values at angles u of intervals i), by Gauss-Legendre, an interval halved where its two halves
-    differ from the whole by more than ``tol`` (a piece of a thinner bar's bump on a thicker bar
-    can end near the square-root corner of its patch, a sphere arc near a pole turns fast)."""
+    differ from the whole by more than ``tol`` (one, or each interval's; halved with every halving;
+    a piece of a thinner bar's bump on a thicker bar can end near the square-root corner of its
+    patch, a sphere arc near a pole turns fast). Each interval's result depends on it alone, so
+    integrating intervals together or apart gives the same numbers."""
     x, w = _GAUSS
     n, s = len(x), 0.5 * (x + 1.0)
     a, b = np.asarray(a, float), np.asarray(b, float)
     ids, out = np.arange(len(a)), None
+    tol = np.array(np.broadcast_to(np.asarray(tol, float), a.shape))  # per interval
     for _ in range(30):
         mid = 0.5 * (a + b)
         u = np.concatenate([a[:, None] + (b - a)[:, None] * s, a[:, None] + (mid - a)[:, None] * s,
@@ -737,7 +740,7 @@ def _integrate(f, a: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
                                             + np.einsum("pnk,n->pk", v[:, 2 * n:], w))
         if out is None:
             out = np.zeros((len(a), v.shape[2]))
-        bad = np.abs(halves - whole).max(axis=1) > tol
+        bad = np.abs(halves - whole).max(axis=1) > tol[ids]
         np.add.at(out, ids[~bad], halves[~bad])
         if not bad.any():
             return out
@@ -779,8 +782,8 @@ class _Hub:
                                           lambda u, k=k: self.candidates(k, u)) for k in range(self.m)]
         else:
             self.pieces = [_pieces(self.h[0], self.cb[k], self.ub[k], np.array(extra[k])) for k in range(self.m)]
-        u = np.linspace(0, _TWO_PI, 64)
-        if any((self.envelope(k, u) >= sign[k] * self.cut_at(k, u)).any() for k in range(self.m)):
+        k, u = np.repeat(np.arange(self.m), 64), np.tile(np.linspace(0, _TWO_PI, 64), self.m)
+        if (self.envelopes(k, u) >= sign[k] * self.cuts_at(k, u)).any():
             raise NotDirect("a cut disk is not clear of the other bars")
         self._vertices()
 
@@ -795,6 +798,18 @@ class _Hub:
 
     def envelope(self, k: int, u) -> np.ndarray:
         return self.candidates(k, u if isinstance(u, np.ndarray) and u.ndim == 1 else np.atleast_1d(u)).max(axis=1)
+
+    def envelopes(self, k: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """(n,) :meth:`envelope` of bar k[i] at angle u[i], for many bars at once (the same numbers)."""
+        if not self.mixed:
+            bump = self.cb[k] * np.cos(u[:, None] - self.ub[k])
+        else:
+            bump = self._bump(k[:, None], np.arange(self.m)[None, :], u[:, None])
+        return np.maximum(self.h[k], bump.max(axis=1))
+
+    def cuts_at(self, k: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """(n,) :meth:`cut_at` of bar k[i] at angle u[i] (the same numbers)."""
+        return self.v_cut[k] + self.tilt[k, 0] * np.cos(u) + self.tilt[k, 1] * np.sin(u)
 
     def candidates(self, k: int, u: np.ndarray) -> np.ndarray:
         """(len(u), m + 1) the heights bar k's envelope takes the largest of at angles u: column 0 the
@@ -1124,16 +1139,20 @@ class _Hub:
         W(u) adds (r_k / 3) int (c . e(u) + r_k) (W(u) - E(u)) du: Gauss-Legendre
         on every envelope piece, where E is smooth (:func:`_integrate`, to 1e-9 mm^3).
         """
-        out = np.zeros(self.m)
-        for k in range(self.m):
-            cs, cy, r = float(self.c @ self.seam[k]), float(self.c @ self.y[k]), self.r[k]
+        cs = np.array([float(self.c @ self.seam[k]) for k in range(self.m)])
+        cy = np.array([float(self.c @ self.y[k]) for k in range(self.m)])
+        ends = np.array([p[:2] for k in range(self.m) for p in self.pieces[k]])
+        bar = np.repeat(np.arange(self.m), [len(p) for p in self.pieces])  # each piece's bar
+        tol = np.array([1e-9 / len(p) for p in self.pieces])[bar]
 
-            def f(u, _, k=k, cs=cs, cy=cy, r=r):
-                return (np.cos(u) * cs + np.sin(u) * cy + r) * (self.sign[k] * self.cut_at(k, u) - self.envelope(k, u))
+        def f(u, i):
+            k = bar[i]
+            return (np.cos(u) * cs[k] + np.sin(u) * cy[k] + self.r[k]) * (self.sign[k] * self.cuts_at(k, u)
+                                                                         - self.envelopes(k, u))
 
-            ends = np.array([p[:2] for p in self.pieces[k]])
-            out[k] = r / 3.0 * _integrate(f, ends[:, 0], ends[:, 1], 1e-9 / len(ends)).sum()
-        return out
+        per_piece = _integrate(f, ends[:, 0], ends[:, 1], tol)
+        first = np.concatenate([[0], np.cumsum([len(p) for p in self.pieces])])
+        return np.array([self.r[k] / 3.0 * per_piece[first[k]:first[k + 1]].sum() for k in range(self.m)])
 
     def sphere_faces(self, arcs) -> list[TopoDS_Face]:
         """The sphere's faces: the circle arcs, plus (when the seam crosses a face) the seam's stretches
