@@ -298,6 +298,7 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
     n_global = 0
     corners: list[int] = []  # global ids at the ends of edge polygons (B-rep vertices)
     bare: list[tuple[int, object]] = []  # faces BRepMesh left without triangles
+    meshed = []
     for face_index, face in enumerate(subshapes(shape, TopAbs_FACE)):
         loc = TopLoc_Location()
         tri = BRep_Tool.Triangulation_s(face, loc)
@@ -306,11 +307,12 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
                 raise StageError("a face has no triangulation: mesh the shape first")
             bare.append((face_index, face))
             continue
-        node = tri.Node
-        if loc.IsIdentity():
-            xyz = np.array([node(i).Coord() for i in range(1, tri.NbNodes() + 1)], float)
-        else:
-            trsf = loc.Transformation()
+        meshed.append((face_index, face, loc, tri))
+    arrays = triangulation_arrays([tri for _, _, _, tri in meshed])
+    for k, (face_index, face, loc, tri) in enumerate(meshed):
+        xyz, tris = arrays[k]
+        if not loc.IsIdentity():
+            node, trsf = tri.Node, loc.Transformation()
             xyz = np.array([node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)], float)
         # The edges' nodes are mapped in plain lists: a face has a few short polygons, too small for
         # numpy calls to pay; the face's new vertices are taken from xyz in one step after.
@@ -361,8 +363,6 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         local_to_global[inner] = np.arange(n_global, n_global + inner.sum())
         points.append(xyz[inner])
         n_global += int(inner.sum())
-        triangle = tri.Triangle
-        tris = np.array([triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)], np.int64) - 1
         if face.Orientation() == TopAbs_REVERSED:
             tris = tris[:, ::-1]
         triangles.append(local_to_global[tris])
@@ -419,6 +419,78 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         ids = np.concatenate(face_of) if face_of else np.zeros(0, dtype=np.int64)
         return vertices, faces_out[keep], ids[keep]
     return vertices, faces_out[keep]
+
+
+def triangulation_arrays(triangulations) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per ``Poly_Triangulation``, (nodes (n, 3) float64 mm, triangles (m, 3) int64, from 0), as stored
+    (no location applied).
+
+    OCCT hands out one node and one triangle per call, which costs about
+    0.5 s on a splint part's 80 000 triangles. Its binary shape format
+    (``BinTools``) writes the triangulations as plain arrays, so they are
+    written that way (each on a face of its own in a compound, so in this
+    order) and read back with numpy: the same doubles and indices. When the
+    stream is not as expected (another format version, a triangulation with
+    normals, counts that do not match), the nodes are read one by one instead.
+    """
+    from OCP.BinTools import BinTools_ShapeSet
+    from OCP.BRep import BRep_Builder
+    from OCP.TopoDS import TopoDS_Compound, TopoDS_Face
+
+    triangulations = list(triangulations)
+    out = None
+    if triangulations:
+        builder, holder = BRep_Builder(), TopoDS_Compound()
+        builder.MakeCompound(holder)
+        for tri in triangulations:
+            face = TopoDS_Face()
+            builder.MakeFace(face, tri)
+            builder.Add(holder, face)
+        shape_set = BinTools_ShapeSet()
+        shape_set.SetWithTriangles(True)
+        shape_set.Add(holder)
+        if int(shape_set.FormatNb()) == _BINTOOLS_FORMAT:
+            stream = io.BytesIO()
+            shape_set.WriteTriangulation(stream)
+            out = _read_triangulations(stream.getvalue(), triangulations)
+    if out is None:
+        out = []
+        for tri in triangulations:
+            node, triangle = tri.Node, tri.Triangle
+            out.append((np.array([node(i).Coord() for i in range(1, tri.NbNodes() + 1)], float).reshape(-1, 3),
+                        np.array([triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)],
+                                 np.int64).reshape(-1, 3) - 1))
+    return out
+
+
+#: The ``BinTools`` format version whose triangulation records :func:`_read_triangulations` reads.
+_BINTOOLS_FORMAT = 4
+
+
+def _read_triangulations(data: bytes, triangulations: list) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """The arrays of ``BinTools_ShapeSet::WriteTriangulation``'s records (format 4, little-endian:
+    int32 nodes, int32 triangles, uint8 has-UV, uint8 has-normals, float64 deflection, nodes
+    3 x float64 each, UV 2 x float64 each, triangles 3 x int32 each), or None when ``data`` is
+    not that or does not match ``triangulations``' counts."""
+    head = f"Triangulations {len(triangulations)}\n".encode()
+    if not data.startswith(head):
+        return None
+    at, out = len(head), []
+    for tri in triangulations:
+        if at + 18 > len(data):
+            return None
+        n_nodes, n_tris, has_uv, has_normals = struct.unpack_from("<iiBB", data, at)
+        if has_normals or n_nodes != tri.NbNodes() or n_tris != tri.NbTriangles():
+            return None
+        at += 18  # the header and the deflection
+        end = at + 24 * n_nodes + (16 * n_nodes if has_uv else 0) + 12 * n_tris
+        if end > len(data):
+            return None
+        nodes = np.frombuffer(data, "<f8", 3 * n_nodes, at).reshape(-1, 3)
+        tris = np.frombuffer(data, "<i4", 3 * n_tris, end - 12 * n_tris).reshape(-1, 3)
+        at = end
+        out.append((nodes.astype(float), tris.astype(np.int64) - 1))
+    return out if at == len(data) else None
 
 
 def _wire_edges(face) -> list[tuple[object, bool]]:

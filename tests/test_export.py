@@ -247,6 +247,41 @@ def test_part_mesh_reports_triangles_and_deviation(part):
     assert facts["closed_2_manifold"]
 
 
+def test_triangulation_arrays_are_the_nodes_and_triangles_occt_hands_out(part, monkeypatch):
+    """The triangulations read in bulk (BinTools' binary records) hold exactly the doubles and indices
+    Poly_Triangulation hands out one at a time; a stream not as expected falls back to those calls,
+    and brep_mesh gives the same mesh either way (a moved copy too: its faces have a location)."""
+    import copy
+
+    from build123d import Pos
+    from OCP.BRep import BRep_Tool
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopLoc import TopLoc_Location
+
+    from splintcad import export
+    from splintcad.brep.occ import subshapes
+
+    shape = copy.deepcopy(part)
+    export._mesh_absolute(shape, 0.05, 30.0)
+    tris = [BRep_Tool.Triangulation_s(f, TopLoc_Location()) for f in subshapes(shape.wrapped, TopAbs_FACE)]
+    read, bulk = export._read_triangulations, []
+    monkeypatch.setattr(export, "_read_triangulations", lambda data, t: bulk.append(read(data, t)) or bulk[-1])
+    fast = export.triangulation_arrays(tris)
+    assert len(bulk) == 1 and bulk[0] is not None  # read in bulk, not one at a time
+    assert len(fast) == len(tris) > 10
+    for tri, (nodes, triangles) in zip(tris, fast):
+        assert np.array_equal(nodes, [tri.Node(i).Coord() for i in range(1, tri.NbNodes() + 1)])
+        assert np.array_equal(triangles + 1, [tri.Triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)])
+    moved = Pos(0, 0, 50) * shape
+    meshes = [export.brep_mesh(s.wrapped, return_face_ids=True) for s in (shape, moved)]
+    monkeypatch.setattr(export, "_BINTOOLS_FORMAT", -1)  # as if OCCT wrote another format: one at a time
+    slow = export.triangulation_arrays(tris)
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(fast, slow))
+    for s, mesh in zip((shape, moved), meshes):
+        assert all(np.array_equal(a, b) for a, b in zip(mesh, export.brep_mesh(s.wrapped, return_face_ids=True)))
+    assert np.allclose(meshes[1][0], meshes[0][0] + [0, 0, 50])
+
+
 def test_node_sphere_is_meshed_within_the_deflection_at_once():
     """A node sphere where three bars meet: BRepMesh keeps its first grid on a sphere unless it checks
     the deflection inside every face, which left it 0.076 mm off at 0.05 mm (meshed again finer)."""

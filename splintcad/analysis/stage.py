@@ -11,6 +11,7 @@ print plan of each part; and queues ``preview.png``, ``stress.png``,
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 
 import numpy as np
@@ -67,13 +68,20 @@ def part_meshes(splint) -> dict[str, trimesh.Trimesh]:
 def stage_analysis(state) -> dict:
     """Strength, ventilation and printing facts; pictures and report.html queued for writing."""
     splint = state.splint
-    # The parts' tessellation runs in worker processes meanwhile (the STL writers reuse it).
-    jobs = splint.mesh_jobs() if splint is not None else None
+    # The objects the build has made so far are left out of the garbage collector's passes while this
+    # stage runs: a full pass over them costs 0.2-0.7 s here (the pictures make many objects), and in
+    # forked workers it would write to every page they share with this process.
+    gc.freeze()
     try:
-        return _analyse(state, jobs)
+        # The parts' tessellation runs in worker processes meanwhile (the STL writers reuse it).
+        jobs = splint.mesh_jobs() if splint is not None else None
+        try:
+            return _analyse(state, jobs)
+        finally:
+            if jobs is not None:
+                jobs.close()
     finally:
-        if jobs is not None:
-            jobs.close()
+        gc.unfreeze()
 
 
 def _analyse(state, jobs) -> dict:
