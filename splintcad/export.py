@@ -590,8 +590,9 @@ def chordal_deviation(shape, vertices: np.ndarray, faces: np.ndarray, face_ids: 
 
     For planar, cylindrical and spherical faces (all of a lattice's and most
     of a holder's) the distance of every triangle's centroid and edge midpoints
-    from the exact surface, vectorised per face; for other surfaces BRepMesh's
-    own estimate (:func:`mesh_deflection`'s, per face). BRepMesh's estimate alone
+    from the exact surface, vectorised over all triangles (each face's surface
+    read once); for other surfaces BRepMesh's own estimate
+    (:func:`mesh_deflection`'s, per face). BRepMesh's estimate alone
     overstates it on some trimmed spheres (0.2 mm for a 0.05 mm mesh whose
     centroids lie within 0.047 mm). ``face_ids`` (per triangle, -1 for none)
     index ``subshapes(shape, TopAbs_FACE)``, as :func:`brep_mesh` gives them.
@@ -602,38 +603,48 @@ def chordal_deviation(shape, vertices: np.ndarray, faces: np.ndarray, face_ids: 
     from OCP.TopAbs import TopAbs_FACE
     from OCP.TopLoc import TopLoc_Location
 
-    tri = np.asarray(vertices, float)[np.asarray(faces, np.int64)]  # (m, 3, 3)
-    samples = np.concatenate([tri.mean(axis=1)[:, None], 0.5 * (tri + np.roll(tri, -1, axis=1))], axis=1)
     ids = np.asarray(face_ids, np.int64)
-    order = np.argsort(ids, kind="stable")
-    bounds = np.searchsorted(ids[order], np.arange(ids.max(initial=-1) + 2))
+    used = np.zeros(int(ids.max(initial=-1)) + 1, bool)
+    used[ids[ids >= 0]] = True
+    # Per face: 0 plane, 1 cylinder, 2 sphere (its origin, unit direction, radius), 3 other.
+    kind = np.full(len(used), 3, np.int8)
+    origin, direction, radius = np.zeros((len(used), 3)), np.zeros((len(used), 3)), np.zeros(len(used))
     worst = 0.0
     for k, face in enumerate(subshapes(shape, TopAbs_FACE)):
-        if k + 1 >= len(bounds):
+        if k >= len(used):
             break
-        sel = order[bounds[k]:bounds[k + 1]]
-        if not len(sel):
+        if not used[k]:
             continue
-        p = samples[sel].reshape(-1, 3)
         surface = BRepAdaptor_Surface(face)
-        kind = surface.GetType()
-        if kind == GeomAbs_Plane:
+        t = surface.GetType()
+        if t == GeomAbs_Plane:
             pln = surface.Plane()
-            d = np.abs((p - np.array(pln.Location().Coord())) @ np.array(pln.Axis().Direction().Coord()))
-        elif kind == GeomAbs_Cylinder:
+            kind[k], origin[k], direction[k] = 0, pln.Location().Coord(), pln.Axis().Direction().Coord()
+        elif t == GeomAbs_Cylinder:
             cyl = surface.Cylinder()
-            q = p - np.array(cyl.Location().Coord())
-            axis = np.array(cyl.Axis().Direction().Coord())
-            radial = np.sqrt(np.maximum((q * q).sum(axis=1) - (q @ axis) ** 2, 0.0))
-            d = np.abs(radial - cyl.Radius())
-        elif kind == GeomAbs_Sphere:
+            kind[k], origin[k], direction[k], radius[k] = (1, cyl.Location().Coord(), cyl.Axis().Direction().Coord(),
+                                                           cyl.Radius())
+        elif t == GeomAbs_Sphere:
             sph = surface.Sphere()
-            d = np.abs(np.linalg.norm(p - np.array(sph.Location().Coord()), axis=1) - sph.Radius())
+            kind[k], origin[k], radius[k] = 2, sph.Location().Coord(), sph.Radius()
         else:
             triangulation = BRep_Tool.Triangulation_s(face, TopLoc_Location())
-            d = np.array([0.0 if triangulation is None else float(triangulation.Deflection())])
-        worst = max(worst, float(d.max()))
-    return worst
+            worst = max(worst, 0.0 if triangulation is None else float(triangulation.Deflection()))
+    keep = np.flatnonzero((ids >= 0) & (ids < len(used)))
+    f = ids[keep]
+    keep, f = keep[kind[f] < 3], f[kind[f] < 3]
+    tri = np.asarray(vertices, float)[np.asarray(faces, np.int64)[keep]]  # (m, 3, 3)
+    samples = np.concatenate([tri.mean(axis=1)[:, None], 0.5 * (tri + np.roll(tri, -1, axis=1))], axis=1)
+    q = samples - origin[f][:, None, :]  # (m, 4, 3): the centroid and edge midpoints from each surface's origin
+    along = np.einsum("msk,mk->ms", q, direction[f])
+    d = np.where((kind[f] == 0)[:, None], np.abs(along), 0.0)
+    round_ = kind[f] > 0
+    if round_.any():
+        square = (q[round_] * q[round_]).sum(axis=2)
+        r = np.where((kind[f][round_] == 1)[:, None], np.sqrt(np.maximum(square - along[round_] ** 2, 0.0)),
+                     np.sqrt(square))
+        d[round_] = np.abs(r - radius[f][round_][:, None])
+    return max(worst, float(d.max(initial=0.0)))
 
 
 #: How far (mm) a split pinched edge's new midpoint is pulled into its own sheet.
