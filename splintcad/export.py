@@ -22,7 +22,8 @@ import re
 import struct
 import uuid
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -1001,7 +1002,9 @@ class PartMeshJobs:
     to be had (no fork, a daemon process), :meth:`result` meshes them here
     instead, as it meshes those of a worker that died. ``shapes``: ``{name:
     build123d Shape}``; ``volumes``: ``{name: B-rep volume mm^3}`` where known;
-    ``labels``: ``{name: what errors call it}``.
+    ``labels``: ``{name: what errors call it}``. :meth:`completed` hands them
+    out as they are done, so the caller can go on with the first while the
+    others are meshed.
     """
 
     def __init__(self, shapes: Mapping[str, object], deflection_mm: float = STL_DEFLECTION_MM,
@@ -1013,6 +1016,7 @@ class PartMeshJobs:
                       for name, shape in shapes.items()}
         workers = min(default_workers() if workers is None else int(workers), len(self._jobs))
         self._pool = self._futures = None
+        self._done: dict[str, PartMesh] = {}
         if workers > 1 and "fork" in multiprocessing.get_all_start_methods():  # spawned ones would not inherit
             self._token = id(self)
             _TO_MESH[self._token] = self._jobs  # before the first submit: the workers fork then
@@ -1030,19 +1034,34 @@ class PartMeshJobs:
             self._pool = None
             _TO_MESH.pop(self._token, None)
 
-    def result(self) -> dict[str, PartMesh]:
-        """``{name: PartMesh}`` in the order of ``shapes``; raises what :func:`part_mesh` raised."""
-        done: dict[str, PartMesh] = {}
+    def __len__(self) -> int:
+        """How many shapes are meshed."""
+        return len(self._jobs)
+
+    def completed(self) -> Iterator[tuple[str, PartMesh]]:
+        """``(name, PartMesh)`` of every shape as its mesh is done (in the order they finish; with no
+        workers, in the order of ``shapes``, meshed here); :meth:`result` then has them all."""
         if self._futures is not None:
+            names = {future: name for name, future in self._futures.items() if name not in self._done}
             try:
-                for name, future in self._futures.items():
-                    done[name] = future.result()
+                for future in as_completed(names):
+                    self._done[names[future]] = future.result()
+                    yield names[future], self._done[names[future]]
             except BrokenProcessPool:
                 pass  # a worker died (out of memory, say): what is missing is meshed here
-            finally:
-                self.close()
-        return {name: done[name] if name in done else part_mesh(shape, **kwargs)
-                for name, (shape, kwargs) in self._jobs.items()}
+        for name, (shape, kwargs) in self._jobs.items():
+            if name not in self._done:
+                self._done[name] = part_mesh(shape, **kwargs)
+                yield name, self._done[name]
+
+    def result(self) -> dict[str, PartMesh]:
+        """``{name: PartMesh}`` in the order of ``shapes``; raises what :func:`part_mesh` raised."""
+        try:
+            for _ in self.completed():
+                pass
+        finally:
+            self.close()
+        return {name: self._done[name] for name in self._jobs}
 
 
 def write_stl(mesh: PartMesh, path: str | os.PathLike) -> Path:

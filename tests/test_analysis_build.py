@@ -38,8 +38,9 @@ def test_pictures_are_deterministic_and_sized():
 
 
 def test_preview_with_its_views_drawn_in_workers_is_the_same_picture():
-    """PreviewJob draws its views in forked processes: the same bytes as drawing them here, also when
-    the job is closed before its picture is asked for (then they are drawn here)."""
+    """PreviewJob draws its views (and a picture put beside them) in forked processes: the same bytes
+    as drawing them here, also when the job is closed before its picture is asked for (then they
+    are drawn here)."""
     from splintcad.analysis import pictures
     from tube_lattice import tube
 
@@ -47,12 +48,19 @@ def test_preview_with_its_views_drawn_in_workers_is_the_same_picture():
     parts = {"top": trimesh.creation.icosphere(3, 12.0), "bottom": trimesh.creation.box((20.0, 30.0, 10.0))}
     parts["bottom"].apply_translation((0.0, 0.0, -15.0))
     here = pictures.preview_png(skin, parts, axis.direction, axis.v, "parts")
+    holes = (np.arange(0.0, 6.0), np.array([1, 4, 2, 0, 3]), 2)
     job = pictures.PreviewJob(skin, parts, axis.direction, axis.v, "parts", workers=2)
-    assert job._futures is not None  # the views are drawn in workers
-    assert job.png() == here
+    try:
+        assert job._futures is not None  # the views are drawn in workers
+        beside = job.beside(pictures.holes_png, *holes)  # another picture drawn in a worker after them
+        assert job.png() == here
+        assert beside() == pictures.holes_png(*holes)
+    finally:
+        job.close()
     closed = pictures.PreviewJob(skin, parts, axis.direction, axis.v, "parts", workers=2)
     closed.close()
     assert closed.png() == here
+    assert closed.beside(pictures.holes_png, *holes)() == pictures.holes_png(*holes)  # drawn here
     assert png_size(here) == (1200, 480)
 
 

@@ -299,7 +299,7 @@ def test_node_sphere_is_meshed_within_the_deflection_at_once():
 
 def test_part_meshes_in_workers_are_the_ones_made_here(part):
     """PartMeshJobs meshes each shape in a forked worker (serial BRepMesh) exactly as part_mesh does
-    here (in OCCT's threads): the same vertices and triangles."""
+    here (in OCCT's threads): the same vertices and triangles, handed out as each is done."""
     import copy
 
     from build123d import Pos
@@ -309,12 +309,16 @@ def test_part_meshes_in_workers_are_the_ones_made_here(part):
     # A copy of its own (a moved shape shares the faces, so meshing one would mesh both here).
     shapes = {"top": copy.deepcopy(part), "bottom": Pos(0, 0, 50) * copy.deepcopy(part)}
     jobs = PartMeshJobs(shapes, 0.05, workers=2)  # first: the workers mesh their own copies
+    assert len(jobs) == 2
+    first = next(jobs.completed())  # handed out as soon as it is done; result() then has it too
     there = jobs.result()
-    assert list(there) == ["top", "bottom"]
+    assert list(there) == ["top", "bottom"] and there[first[0]] is first[1]
     for name, shape in shapes.items():
         here = part_mesh(shape, 0.05)
         assert np.array_equal(here.vertices, there[name].vertices) and np.array_equal(here.faces, there[name].faces)
         assert here.facts() == there[name].facts()
+    # Without workers they are meshed here, one by one as asked for, in their order.
+    assert [name for name, _ in PartMeshJobs(shapes, 0.05, workers=1).completed()] == ["top", "bottom"]
 
 
 def _die(token, name):

@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import math
 import multiprocessing
+from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
 
 import matplotlib
@@ -79,7 +80,10 @@ RASTER_WIDTH_PX = 600
 def preview_png(skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "") -> bytes:
     """The parts (``{name: trimesh}``) on the skin (trimesh or None), dorsal and side views."""
     job = PreviewJob(skin, parts, axis, dorsal, title, workers=1)
-    return job.png()
+    try:
+        return job.png()
+    finally:
+        job.close()
 
 
 _VIEWS: dict[int, tuple] = {}
@@ -96,7 +100,9 @@ class PreviewJob:
     """:func:`preview_png`, its views' images drawn in forked worker processes (as many as views, at
     most ``workers``; default :func:`splintcad.brep.workers.default_workers`) while the caller goes
     on; :meth:`png` makes the figure. The images are the same either way; with one worker, no
-    fork or a worker that died, they are drawn here."""
+    fork or a worker that died, they are drawn here. :meth:`beside` runs another picture in a
+    worker once it has drawn its view, so that it is drawn while :meth:`png` makes the figure here.
+    :meth:`close` ends the workers."""
 
     def __init__(self, skin, parts: dict, axis: np.ndarray, dorsal: np.ndarray, title: str = "",
                  workers: int | None = None):
@@ -133,18 +139,35 @@ class PreviewJob:
         _, basis, lo, hi = views[k]
         return _shaded_image(verts, faces, basis, colours, lo, hi)
 
+    def beside(self, picture, *args) -> Callable[[], bytes]:
+        """``picture(*args)`` (a module-level function returning PNG bytes; its arguments are sent
+        to the worker) in a worker after the views, or here when there are no workers; returns the
+        call that gives its bytes (drawn here if the worker died)."""
+        future = None
+        if self._pool is not None:
+            try:
+                future = self._pool.submit(picture, *args)
+            except Exception:  # the pool broke meanwhile: draw it here
+                future = None
+
+        def result() -> bytes:
+            if future is not None:
+                try:
+                    return future.result()
+                except BrokenProcessPool:
+                    pass
+            return picture(*args)
+        return result
+
     def png(self) -> bytes:
         """The PNG bytes of the preview."""
         views = self._scene[3]
         images = []
-        try:
-            for k in range(len(views)):
-                try:
-                    images.append(self._image(k) if self._futures is None else self._futures[k].result())
-                except BrokenProcessPool:  # a worker died (out of memory, say): draw it here
-                    images.append(self._image(k))
-        finally:
-            self.close()
+        for k in range(len(views)):
+            try:
+                images.append(self._image(k) if self._futures is None else self._futures[k].result())
+            except BrokenProcessPool:  # a worker died (out of memory, say): draw it here
+                images.append(self._image(k))
         fig, axes = _two_views((0.10, 0.80))
         for ax, (name, _, lo, hi), image in zip(axes, views, images):
             _show(ax, image, lo, hi)

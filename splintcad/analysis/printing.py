@@ -197,11 +197,14 @@ def estimate(volume_mm3: float, density_g_cm3: float) -> dict:
 
 
 def print_plan(parts: dict[str, trimesh.Trimesh], split_down: dict[str, np.ndarray | None], bed: Bed = Bed(),
-               density_g_cm3: float = 1.24, cost_per_kg: float = 20.0, use_slicer: bool = True) -> dict:
+               density_g_cm3: float = 1.24, cost_per_kg: float = 20.0, use_slicer: bool = True,
+               orientations: dict[str, Orientation] | None = None) -> dict:
     """Orientation, bed fit, time, filament, mass and cost of each part, and their totals.
 
     ``parts`` maps a part name to its closed mesh (mm); ``split_down`` to the
-    direction that puts its split face on the bed (None: no split face).
+    direction that puts its split face on the bed (None: no split face);
+    ``orientations`` holds the :func:`orient` of parts already oriented (on
+    the same bed), e.g. while the others were still being meshed.
     """
     out: dict = {"bed": bed.as_dict(), "parts": {}}
     source = "prusa-slicer" if use_slicer and slicer() else "estimate"
@@ -213,7 +216,7 @@ def print_plan(parts: dict[str, trimesh.Trimesh], split_down: dict[str, np.ndarr
         out["estimate_rate_mm3_s"] = round(ESTIMATE_RATE_MM3_S, 4)
     totals = {"time_s": 0.0, "filament_mm": 0.0, "mass_g": 0.0, "cost": 0.0}
     for name, mesh in parts.items():
-        o = orient(mesh, split_down.get(name), bed)
+        o = (orientations or {}).get(name) or orient(mesh, split_down.get(name), bed)
         figures = slice_part(mesh, o.rotation, bed, density_g_cm3) if source == "prusa-slicer" \
             else estimate(float(mesh.volume), density_g_cm3)
         cost = figures["mass_g"] / 1000.0 * cost_per_kg

@@ -23,7 +23,7 @@ from . import pictures
 from .frame import Material
 from .html import report_html
 from .loads import LoadSettings, analyse_strength
-from .printing import Bed, print_plan
+from .printing import Bed, orient, print_plan
 from .ventilation import ventilation
 
 
@@ -58,11 +58,12 @@ def holder_links(lattice, splint, node_radius_mm: float) -> tuple[np.ndarray, ..
 def part_meshes(splint) -> dict[str, trimesh.Trimesh]:
     """The parts tessellated exactly as their STL files hold them (the same checked meshes, which the
     STL writers reuse; coordinates rounded to float32 as in the file), as meshes."""
-    out = {}
-    for p in splint.parts:
-        m = splint.mesh(p.label)
-        out[p.label] = trimesh.Trimesh(np.asarray(m.vertices, np.float32).astype(float), m.faces, process=False)
-    return out
+    return {p.label: part_trimesh(splint.mesh(p.label)) for p in splint.parts}
+
+
+def part_trimesh(mesh) -> trimesh.Trimesh:
+    """One part's checked mesh (:class:`splintcad.export.PartMesh`) as its STL file holds it, a trimesh."""
+    return trimesh.Trimesh(np.asarray(mesh.vertices, np.float32).astype(float), mesh.faces, process=False)
 
 
 def stage_analysis(state) -> dict:
@@ -97,34 +98,46 @@ def _analyse(state, jobs) -> dict:
     vent = ventilation(lattice, p.bar_radius_mm)
     bending = strength.cases.get("bending")
     pngs = {}
-    if bending is not None:
-        pngs["stress.png"] = pictures.stress_png(lattice.vertices, strength.frame.bars, bending.solution.stress_mpa,
-                                                 state.axis.direction, dorsal, strength.frame.material.yield_mpa,
-                                                 bending.loaded_nodes, bending.support_nodes,
-                                                 f"bar stress under bending at {p.design_load_n:g} N")
-    pngs["holes.png"] = pictures.holes_png(vent.bin_edges_mm, vent.histogram, vent.closed_holes)
+    holes = pictures.holes_png(vent.bin_edges_mm, vent.histogram, vent.closed_holes)
     facts = getattr(state, "facts", {}) or {}
     target = facts.get("target")
-    if target and target.get("table"):
-        pngs["tradeoff.png"] = pictures.tradeoff_png(target["table"], target.get("chosen"), target["targets"])
+    tradeoff = pictures.tradeoff_png(target["table"], target.get("chosen"), target["targets"]) \
+        if target and target.get("table") else None
     measures = measure(lattice).as_dict()
+    meshes, orientations, printing = {}, {}, None
     if splint is not None:
+        downs = {"top": -splint.plane.normal, "bottom": splint.plane.normal}
+        bed = Bed(p.bed_x_mm, p.bed_y_mm, p.bed_z_mm)
+        made = {}
+        for name, mesh in jobs.completed():  # a part meshed first is oriented while the others are meshed
+            made[name] = part_trimesh(mesh)
+            if len(made) < len(jobs):
+                orientations[name] = orient(made[name], downs.get(name), bed)
         splint.adopt_meshes(jobs)
-        meshes = part_meshes(splint)
-    else:
-        meshes = {}
-    # The preview's views are drawn in worker processes while the print plan is made here.
+        meshes = {part.label: made[part.label] if part.label in made else part_trimesh(splint.mesh(part.label))
+                  for part in splint.parts}
+    # The preview's views are drawn in worker processes while the print plan is made here; the stress
+    # picture then in one of them while the preview's figure is made here.
     preview = pictures.PreviewJob(state.scan, meshes, state.axis.direction, dorsal,
                                   "parts on the skin" if meshes else "skin")
     try:
-        printing = None
+        stress = None
+        if bending is not None:
+            stress = preview.beside(pictures.stress_png, lattice.vertices, strength.frame.bars,
+                                    bending.solution.stress_mpa, state.axis.direction, dorsal,
+                                    strength.frame.material.yield_mpa, bending.loaded_nodes, bending.support_nodes,
+                                    f"bar stress under bending at {p.design_load_n:g} N")
         if splint is not None:
-            downs = {"top": -splint.plane.normal, "bottom": splint.plane.normal}
-            bed = Bed(p.bed_x_mm, p.bed_y_mm, p.bed_z_mm)
-            printing = print_plan(meshes, downs, bed, p.density_g_cm3, p.cost_per_kg, use_slicer=p.slicer == "auto")
-        pngs = {"preview.png": preview.png(), **pngs}
+            printing = print_plan(meshes, downs, bed, p.density_g_cm3, p.cost_per_kg, use_slicer=p.slicer == "auto",
+                                  orientations=orientations)
+        pngs["preview.png"] = preview.png()
+        if stress is not None:
+            pngs["stress.png"] = stress()
     finally:
         preview.close()
+    pngs["holes.png"] = holes
+    if tradeoff is not None:
+        pngs["tradeoff.png"] = tradeoff
     sections = {"parameters": p.as_dict(), "landmarks": _landmarks(facts), "measures": measures,
                 "strength": strength.as_dict(), "ventilation": vent.as_dict(), "printing": printing,
                 "target": target}
