@@ -175,6 +175,28 @@ def test_direct_hubs_are_deterministic():
     assert occ.volume_and_centre(back)[0] == pytest.approx(occ.volume_and_centre(one.part.wrapped)[0], rel=1e-12)
 
 
+def test_hubs_built_side_by_side_are_the_hubs_built_one_by_one(patch):
+    """many_hub_faces fits the pcurves of several hubs in common passes: every hub comes out with the
+    same faces (BRep bytes) and face volumes as built alone, and a hub refused amid them (here a
+    node sphere no larger than its bars) is refused alone."""
+    from splintcad.brep.hub_faces import many_hub_faces
+
+    bars, cut = patch
+    nodes = list(range(len(bars.nodes)))
+    args = [hubs._direct_hub_args(bars, v, cut) for v in nodes]
+    broken = list(args[3])
+    broken[1] = float(np.max(broken[2]))  # R = r: refused
+    args[3] = tuple(broken)
+    together = many_hub_faces(args, volumes=True)
+    assert isinstance(together[3], NotDirect)
+    for v in nodes:
+        if v == 3:
+            continue
+        faces, _, _, volumes = hubs._direct_hub(bars, v, cut, volumes=True)
+        assert occ.to_binary(occ.compound(together[v][0])) == occ.to_binary(occ.compound(faces)), v
+        assert np.array_equal(together[v][2], volumes), v
+
+
 @pytest.fixture
 def tight():
     """A lattice too tight to cut (6 mm struts, r = 2 mm), its bars known to run_cluster: (bars, cuts, all nodes)."""

@@ -446,12 +446,14 @@ def _fit_occt(curve: _Curve, t0: float, t1: float, surf: _Surface, u_lo: float):
 
 
 def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_Surface],
-             u_lo: np.ndarray | None) -> list:
+             u_lo: np.ndarray | None, catch: bool = False) -> list:
     """:func:`_fit` of many curves (circles and ellipses), every level of span halving in one numpy
     pass over all the spans still missing (per span that took about 100 us of small-array overhead);
     a curve with a span that misses after ``MAX_SPAN_SPLITS`` halvings goes to :func:`_fit_occt`.
     ``u_lo`` None: each curve's u is taken where its middle lies in [0, 2 pi) (a sphere arc that
-    does not cross the seam). Returns (pcurve, samples) per curve."""
+    does not cross the seam). Returns (pcurve, samples) per curve; with ``catch`` the
+    :class:`NotDirect` of a curve that does not fit in its place instead of raising it. Every
+    curve's numbers are its own (row by row), so curves fitted together or apart fit the same."""
     if not curves:
         return []
     m = len(curves)
@@ -492,7 +494,12 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
             out.append((_spline([(poles_i, t0[i], t1[i])]), uv_i[::2]))
             continue
         if failed[i]:
-            out.append(_fit_occt(curves[i], t0[i], t1[i], surfs[i], first_lo[i]))
+            try:
+                out.append(_fit_occt(curves[i], t0[i], t1[i], surfs[i], first_lo[i]))
+            except NotDirect as exc:
+                if not catch:
+                    raise
+                out.append(exc)
             continue
         spans = sorted(done[i], key=lambda s: s[0])
         samples = np.vstack([spans[0][3][::2]] + [s[3][2::2] for s in spans[1:]])
@@ -501,6 +508,34 @@ def _fit_all(curves: list[_Curve], t0: np.ndarray, t1: np.ndarray, surfs: list[_
 
 
 _SPAN_STEPS = np.linspace(0.0, 1.0, 33)
+
+
+def _fitted(fits: list) -> list:
+    """``fits`` as :func:`_fit_all` gives them with ``catch``, raising the first curve's :class:`NotDirect`."""
+    for fit in fits:
+        if isinstance(fit, NotDirect):
+            raise fit
+    return fits
+
+
+def _fit_requests(requests: list[tuple]) -> list[list]:
+    """:func:`_fit_all` of several batches of curves (curves, t0, t1, surfaces, u_lo), the batches
+    with u_lo alike (None or given) fitted together in one pass; per batch its fits, a curve that
+    does not fit as its :class:`NotDirect`."""
+    out: list[list] = [[] for _ in requests]
+    for given in (True, False):
+        mine = [i for i, r in enumerate(requests) if (r[4] is not None) == given and len(r[0])]
+        if not mine:
+            continue
+        fits = _fit_all([c for i in mine for c in requests[i][0]],
+                        np.concatenate([requests[i][1] for i in mine]), np.concatenate([requests[i][2] for i in mine]),
+                        [f for i in mine for f in requests[i][3]],
+                        np.concatenate([requests[i][4] for i in mine]) if given else None, catch=True)
+        at = 0
+        for i in mine:
+            out[i] = fits[at:at + len(requests[i][0])]
+            at += len(requests[i][0])
+    return out
 
 
 class _Sampled:
@@ -703,15 +738,43 @@ def hub_faces(centre: np.ndarray, node_radius: float, bar_radius: float, d: np.n
     (mm^3, as BRepGProp integrates a face about the origin, in closed form:
     :meth:`_Hub.bar_volumes`, :meth:`_Hub._use_fluxes`).
     """
-    centre = np.asarray(centre, float)
-    origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
-    tilt = np.zeros((len(d), 2)) if tilt is None else np.asarray(tilt, float)
-    hub = _Hub(centre, float(node_radius), bar_radius, d, seam, sign, v_cut, origin, tilt)
-    bottoms, arcs = hub.envelope_edges()
-    faces, cuts = hub.bar_faces(bottoms)
-    if volumes:
-        return faces + hub.sphere_faces(arcs), cuts, np.concatenate([hub.bar_volumes(), hub.sphere_volumes])
-    return faces + hub.sphere_faces(arcs), cuts
+    out = many_hub_faces([(centre, node_radius, bar_radius, d, seam, sign, v_cut, origin, tilt)], volumes)[0]
+    if isinstance(out, NotDirect):
+        raise out
+    return out
+
+
+def many_hub_faces(hubs: list[tuple], volumes: bool = False) -> list:
+    """:func:`hub_faces` of many hubs, each given as the tuple of its arguments (``centre`` to
+    ``tilt``): per hub what :func:`hub_faces` returns, or the :class:`NotDirect` that refused it.
+
+    The hubs are built side by side, their pcurve fits in common numpy passes
+    (:func:`_fit_requests`: every hub's ellipse arcs, then every hub's sphere
+    arcs) instead of two per hub, which is most of what a fit costs; each hub's
+    numbers are those it has built alone."""
+    out: list = [None] * len(hubs)
+    pending = []
+    for i, (centre, node_radius, bar_radius, d, seam, sign, v_cut, origin, tilt) in enumerate(hubs):
+        centre = np.asarray(centre, float)
+        origin = np.broadcast_to(centre, d.shape) if origin is None else np.asarray(origin, float)
+        tilt = np.zeros((len(d), 2)) if tilt is None else np.asarray(tilt, float)
+        try:
+            steps = _Hub(centre, float(node_radius), bar_radius, d, seam, sign, v_cut, origin, tilt).build(volumes)
+            pending.append((i, steps, next(steps)))
+        except NotDirect as exc:
+            out[i] = exc
+    while pending:
+        fits = _fit_requests([request for _, _, request in pending])
+        still = []
+        for (i, steps, _), fit in zip(pending, fits):
+            try:
+                still.append((i, steps, steps.send(fit)))
+            except StopIteration as done:
+                out[i] = done.value
+            except NotDirect as exc:
+                out[i] = exc
+        pending = still
+    return out
 
 
 _GAUSS = np.polynomial.legendre.leggauss(16)
@@ -786,6 +849,18 @@ class _Hub:
         if (self.envelopes(k, u) >= sign[k] * self.cuts_at(k, u)).any():
             raise NotDirect("a cut disk is not clear of the other bars")
         self._vertices()
+
+    def build(self, volumes: bool):
+        """The hub's faces (:func:`hub_faces`) built in steps: a generator that yields its batches of
+        pcurves to fit (curves, t0, t1, surfaces, u_lo as :func:`_fit_all` takes them; the ellipse
+        arcs on their bars, then the circle arcs on the sphere), is sent their fits (a curve that
+        does not fit as its :class:`NotDirect`) and returns what :func:`hub_faces` returns."""
+        bottoms, arcs = yield from self.envelope_edges()
+        faces, cuts = self.bar_faces(bottoms)
+        sphere = yield from self.sphere_faces(arcs)
+        if volumes:
+            return faces + sphere, cuts, np.concatenate([self.bar_volumes(), self.sphere_volumes])
+        return faces + sphere, cuts
 
     def point(self, k: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Points of bar k's cylinder at angles u and outward distances w."""
@@ -975,9 +1050,10 @@ class _Hub:
             raise KeyError((k, u))
         return self._at[(k, start)]
 
-    def envelope_edges(self) -> tuple[list[list[tuple[TopoDS_Edge, bool]]], list[tuple]]:
+    def envelope_edges(self):
         """Per bar, its envelope's edges in increasing u (edge, forward); and the sphere's circle arcs
-        (edge, curve, u0, u1, walked forward by the sphere)."""
+        (edge, curve, u0, u1, walked forward by the sphere). A step of :meth:`build` (yields its
+        ellipse arcs' fits)."""
         hb, c = self.hb, self.c
         # First which ellipse arcs to make, each from the first of its two bars to meet it (the
         # other uses it back), so that their pcurves are fitted in one batch; then the edges. The
@@ -1000,7 +1076,7 @@ class _Hub:
         if open_arcs:
             raise NotDirect(f"{len(open_arcs)} ellipse arcs were found from one bar only")
         conic = [self.r[m[0]] == self.r[m[1]] for m in made]
-        fits = iter(self._fit_ellipses([m for m, e in zip(made, conic) if e]))
+        fits = iter((yield from self._fit_ellipses([m for m, e in zip(made, conic) if e])))
         ellipses = [self._ellipse_edge(*m, next(fits)) if e else self._quartic_edge(*m) for m, e in zip(made, conic)]
         bottoms, arcs = [], []
         for k in range(self.m):
@@ -1021,9 +1097,9 @@ class _Hub:
             bottoms.append(chain)
         return bottoms, arcs
 
-    def _fit_ellipses(self, made: list[tuple]) -> list[tuple]:
+    def _fit_ellipses(self, made: list[tuple]):
         """The curve, parameter range and pcurve on bar k of every ellipse arc (k, j, u0, u1, ...) in
-        ``made``, the pcurves fitted in one batch."""
+        ``made``, the pcurves fitted in one batch (yielded, see :meth:`build`)."""
         curves, t0s, t1s = [], [], []
         for k, j, u0, u1, *_ in made:
             uk = self.ub[k, j]
@@ -1035,8 +1111,8 @@ class _Hub:
             t0s.append(float(np.mod(u0 - uk, _TWO_PI)))
             t1s.append(t0s[-1] + (u1 - u0))
         # Its u is t + u0 - t0.
-        fits = _fit_all(curves, np.array(t0s), np.array(t1s), [self.surfaces[m[0]] for m in made],
-                        np.array([m[2] for m in made]) - 1e-9)
+        fits = _fitted((yield (curves, np.array(t0s), np.array(t1s), [self.surfaces[m[0]] for m in made],
+                               np.array([m[2] for m in made]) - 1e-9)))
         return [(curve, t0, t1, pc) for curve, t0, t1, (pc, _) in zip(curves, t0s, t1s, fits)]
 
     def _ellipse_edge(self, k: int, j: int, u0: float, u1: float, va: int, vb: int, fit: tuple) -> TopoDS_Edge:
@@ -1154,13 +1230,14 @@ class _Hub:
         first = np.concatenate([[0], np.cumsum([len(p) for p in self.pieces])])
         return np.array([self.r[k] / 3.0 * per_piece[first[k]:first[k + 1]].sum() for k in range(self.m)])
 
-    def sphere_faces(self, arcs) -> list[TopoDS_Face]:
+    def sphere_faces(self, arcs):
         """The sphere's faces: the circle arcs, plus (when the seam crosses a face) the seam's stretches
-        in the face and the south pole's degenerate edge, chained in the (u, v) plane, face on the left."""
+        in the face and the south pole's degenerate edge, chained in the (u, v) plane, face on the left.
+        A step of :meth:`build` (yields the arcs' fits)."""
         sph, uses = self.sph, []
         # No arc crosses the seam inside: its middle fixes its u.
-        fits = _fit_all([a[1] for a in arcs], np.array([a[2] for a in arcs]), np.array([a[3] for a in arcs]),
-                        [sph] * len(arcs), None)
+        fits = _fitted((yield ([a[1] for a in arcs], np.array([a[2] for a in arcs]), np.array([a[3] for a in arcs]),
+                               [sph] * len(arcs), None)))
         for (e, curve, u0, u1, forward), (pc, uv) in zip(arcs, fits):
             if uv[:, 0].min() < -1e-9 or uv[:, 0].max() > _TWO_PI + 1e-9:
                 raise NotDirect("a sphere arc crosses the seam")

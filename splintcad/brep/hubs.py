@@ -60,7 +60,7 @@ from ..errors import StageError
 from ..progress import track
 from .bars import BarSet, bar_trims, sphere_frames
 from .hub_cluster import HubRegion, union_faces
-from .hub_faces import NotDirect, hub_faces
+from .hub_faces import NotDirect, hub_faces, many_hub_faces
 from .hub_plan import bar_frames, envelope_reach, plan_clusters, plan_cuts, plan_tilted_cuts
 from .mesh_check import CHECK_SEGMENTS, VOLUME_TOLERANCE, mesh_of_segments
 from .occ import compound, from_binary, fuse, solids_of, subshapes, to_binary, volume_and_centre
@@ -565,14 +565,22 @@ def _direct_hub(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | No
     (:func:`splintcad.brep.hub_faces.hub_faces`); ``owner`` as :func:`_owners` gives it (default: every bar
     cut), ``tilt`` as :func:`plan_tilted_cuts` gives it (default: none). With ``volumes`` also what
     each of its faces adds to the volume (mm^3, closed form, as :func:`face_volumes` integrates them)."""
+    args = _direct_hub_args(bars, node, cut, owner, tilt)
+    out = hub_faces(*args, volumes=volumes)
+    return (*out[:2], args[5], *out[2:])
+
+
+def _direct_hub_args(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | None = None,
+                     tilt: np.ndarray | None = None) -> tuple:
+    """The arguments of :func:`~splintcad.brep.hub_faces.hub_faces` for ``node``'s hub (see
+    :func:`_direct_hub`; the bar signs are the sixth); raises NotDirect for a hub without bars."""
     g = _geometry(bars)
     owner = np.full(len(bars.edges), CUT) if owner is None else owner
     ks, sign, v_cut, origin, tilts = _hub_bars(bars, node, cut, owner, tilt)
     if not len(ks):
         raise NotDirect("the node's hub has no bars")
-    out = hub_faces(bars.nodes[node], float(bars.node_radius[node]), bars.bar_radius[ks],
-                    g["d"][ks], g["seam"][ks], sign, v_cut, origin, tilts, volumes)
-    return (*out[:2], sign, *out[2:])
+    return (bars.nodes[node], float(bars.node_radius[node]), bars.bar_radius[ks], g["d"][ks], g["seam"][ks],
+            sign, v_cut, origin, tilts)
 
 
 def run_direct(job: DirectJob) -> DirectResult:
@@ -580,14 +588,21 @@ def run_direct(job: DirectJob) -> DirectResult:
     bars = current_bars()
     nodes, cut, tilt = job.nodes, job.cut, job.tilt
     faces, refused, per_face = [], [], []
+    args: dict[int, tuple] = {}
     for node in nodes.tolist():
         try:
-            hub, _, _, volumes = _direct_hub(bars, node, cut, tilt=tilt, volumes=True)
+            args[node] = _direct_hub_args(bars, node, cut, tilt=tilt)
         except NotDirect:
+            pass
+    # Built side by side, their pcurves fitted together (the same faces as one by one).
+    built = dict(zip(args, many_hub_faces(list(args.values()), volumes=True)))
+    for node in nodes.tolist():
+        hub = built.get(node)
+        if hub is None or isinstance(hub, NotDirect):
             refused.append(node)
             continue
-        faces += hub
-        per_face.append(volumes)  # in closed form
+        faces += hub[0]
+        per_face.append(hub[2])  # in closed form
     per_face = np.concatenate(per_face) if per_face else np.zeros(0)
     return DirectResult(to_binary(compound(faces)), tuple(refused), float(per_face.sum()), tuple(per_face.tolist()))
 
