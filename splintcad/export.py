@@ -22,7 +22,8 @@ import re
 import struct
 import uuid
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -298,6 +299,7 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
     n_global = 0
     corners: list[int] = []  # global ids at the ends of edge polygons (B-rep vertices)
     bare: list[tuple[int, object]] = []  # faces BRepMesh left without triangles
+    meshed = []
     for face_index, face in enumerate(subshapes(shape, TopAbs_FACE)):
         loc = TopLoc_Location()
         tri = BRep_Tool.Triangulation_s(face, loc)
@@ -306,11 +308,12 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
                 raise StageError("a face has no triangulation: mesh the shape first")
             bare.append((face_index, face))
             continue
-        node = tri.Node
-        if loc.IsIdentity():
-            xyz = np.array([node(i).Coord() for i in range(1, tri.NbNodes() + 1)], float)
-        else:
-            trsf = loc.Transformation()
+        meshed.append((face_index, face, loc, tri))
+    arrays = triangulation_arrays([tri for _, _, _, tri in meshed])
+    for k, (face_index, face, loc, tri) in enumerate(meshed):
+        xyz, tris = arrays[k]
+        if not loc.IsIdentity():
+            node, trsf = tri.Node, loc.Transformation()
             xyz = np.array([node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)], float)
         # The edges' nodes are mapped in plain lists: a face has a few short polygons, too small for
         # numpy calls to pay; the face's new vertices are taken from xyz in one step after.
@@ -361,8 +364,6 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         local_to_global[inner] = np.arange(n_global, n_global + inner.sum())
         points.append(xyz[inner])
         n_global += int(inner.sum())
-        triangle = tri.Triangle
-        tris = np.array([triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)], np.int64) - 1
         if face.Orientation() == TopAbs_REVERSED:
             tris = tris[:, ::-1]
         triangles.append(local_to_global[tris])
@@ -419,6 +420,78 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
         ids = np.concatenate(face_of) if face_of else np.zeros(0, dtype=np.int64)
         return vertices, faces_out[keep], ids[keep]
     return vertices, faces_out[keep]
+
+
+def triangulation_arrays(triangulations) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per ``Poly_Triangulation``, (nodes (n, 3) float64 mm, triangles (m, 3) int64, from 0), as stored
+    (no location applied).
+
+    OCCT hands out one node and one triangle per call, which costs about
+    0.5 s on a splint part's 80 000 triangles. Its binary shape format
+    (``BinTools``) writes the triangulations as plain arrays, so they are
+    written that way (each on a face of its own in a compound, so in this
+    order) and read back with numpy: the same doubles and indices. When the
+    stream is not as expected (another format version, a triangulation with
+    normals, counts that do not match), the nodes are read one by one instead.
+    """
+    from OCP.BinTools import BinTools_ShapeSet
+    from OCP.BRep import BRep_Builder
+    from OCP.TopoDS import TopoDS_Compound, TopoDS_Face
+
+    triangulations = list(triangulations)
+    out = None
+    if triangulations:
+        builder, holder = BRep_Builder(), TopoDS_Compound()
+        builder.MakeCompound(holder)
+        for tri in triangulations:
+            face = TopoDS_Face()
+            builder.MakeFace(face, tri)
+            builder.Add(holder, face)
+        shape_set = BinTools_ShapeSet()
+        shape_set.SetWithTriangles(True)
+        shape_set.Add(holder)
+        if int(shape_set.FormatNb()) == _BINTOOLS_FORMAT:
+            stream = io.BytesIO()
+            shape_set.WriteTriangulation(stream)
+            out = _read_triangulations(stream.getvalue(), triangulations)
+    if out is None:
+        out = []
+        for tri in triangulations:
+            node, triangle = tri.Node, tri.Triangle
+            out.append((np.array([node(i).Coord() for i in range(1, tri.NbNodes() + 1)], float).reshape(-1, 3),
+                        np.array([triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)],
+                                 np.int64).reshape(-1, 3) - 1))
+    return out
+
+
+#: The ``BinTools`` format version whose triangulation records :func:`_read_triangulations` reads.
+_BINTOOLS_FORMAT = 4
+
+
+def _read_triangulations(data: bytes, triangulations: list) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """The arrays of ``BinTools_ShapeSet::WriteTriangulation``'s records (format 4, little-endian:
+    int32 nodes, int32 triangles, uint8 has-UV, uint8 has-normals, float64 deflection, nodes
+    3 x float64 each, UV 2 x float64 each, triangles 3 x int32 each), or None when ``data`` is
+    not that or does not match ``triangulations``' counts."""
+    head = f"Triangulations {len(triangulations)}\n".encode()
+    if not data.startswith(head):
+        return None
+    at, out = len(head), []
+    for tri in triangulations:
+        if at + 18 > len(data):
+            return None
+        n_nodes, n_tris, has_uv, has_normals = struct.unpack_from("<iiBB", data, at)
+        if has_normals or n_nodes != tri.NbNodes() or n_tris != tri.NbTriangles():
+            return None
+        at += 18  # the header and the deflection
+        end = at + 24 * n_nodes + (16 * n_nodes if has_uv else 0) + 12 * n_tris
+        if end > len(data):
+            return None
+        nodes = np.frombuffer(data, "<f8", 3 * n_nodes, at).reshape(-1, 3)
+        tris = np.frombuffer(data, "<i4", 3 * n_tris, end - 12 * n_tris).reshape(-1, 3)
+        at = end
+        out.append((nodes.astype(float), tris.astype(np.int64) - 1))
+    return out if at == len(data) else None
 
 
 def _wire_edges(face) -> list[tuple[object, bool]]:
@@ -518,8 +591,9 @@ def chordal_deviation(shape, vertices: np.ndarray, faces: np.ndarray, face_ids: 
 
     For planar, cylindrical and spherical faces (all of a lattice's and most
     of a holder's) the distance of every triangle's centroid and edge midpoints
-    from the exact surface, vectorised per face; for other surfaces BRepMesh's
-    own estimate (:func:`mesh_deflection`'s, per face). BRepMesh's estimate alone
+    from the exact surface, vectorised over all triangles (each face's surface
+    read once); for other surfaces BRepMesh's own estimate
+    (:func:`mesh_deflection`'s, per face). BRepMesh's estimate alone
     overstates it on some trimmed spheres (0.2 mm for a 0.05 mm mesh whose
     centroids lie within 0.047 mm). ``face_ids`` (per triangle, -1 for none)
     index ``subshapes(shape, TopAbs_FACE)``, as :func:`brep_mesh` gives them.
@@ -530,38 +604,48 @@ def chordal_deviation(shape, vertices: np.ndarray, faces: np.ndarray, face_ids: 
     from OCP.TopAbs import TopAbs_FACE
     from OCP.TopLoc import TopLoc_Location
 
-    tri = np.asarray(vertices, float)[np.asarray(faces, np.int64)]  # (m, 3, 3)
-    samples = np.concatenate([tri.mean(axis=1)[:, None], 0.5 * (tri + np.roll(tri, -1, axis=1))], axis=1)
     ids = np.asarray(face_ids, np.int64)
-    order = np.argsort(ids, kind="stable")
-    bounds = np.searchsorted(ids[order], np.arange(ids.max(initial=-1) + 2))
+    used = np.zeros(int(ids.max(initial=-1)) + 1, bool)
+    used[ids[ids >= 0]] = True
+    # Per face: 0 plane, 1 cylinder, 2 sphere (its origin, unit direction, radius), 3 other.
+    kind = np.full(len(used), 3, np.int8)
+    origin, direction, radius = np.zeros((len(used), 3)), np.zeros((len(used), 3)), np.zeros(len(used))
     worst = 0.0
     for k, face in enumerate(subshapes(shape, TopAbs_FACE)):
-        if k + 1 >= len(bounds):
+        if k >= len(used):
             break
-        sel = order[bounds[k]:bounds[k + 1]]
-        if not len(sel):
+        if not used[k]:
             continue
-        p = samples[sel].reshape(-1, 3)
         surface = BRepAdaptor_Surface(face)
-        kind = surface.GetType()
-        if kind == GeomAbs_Plane:
+        t = surface.GetType()
+        if t == GeomAbs_Plane:
             pln = surface.Plane()
-            d = np.abs((p - np.array(pln.Location().Coord())) @ np.array(pln.Axis().Direction().Coord()))
-        elif kind == GeomAbs_Cylinder:
+            kind[k], origin[k], direction[k] = 0, pln.Location().Coord(), pln.Axis().Direction().Coord()
+        elif t == GeomAbs_Cylinder:
             cyl = surface.Cylinder()
-            q = p - np.array(cyl.Location().Coord())
-            axis = np.array(cyl.Axis().Direction().Coord())
-            radial = np.sqrt(np.maximum((q * q).sum(axis=1) - (q @ axis) ** 2, 0.0))
-            d = np.abs(radial - cyl.Radius())
-        elif kind == GeomAbs_Sphere:
+            kind[k], origin[k], direction[k], radius[k] = (1, cyl.Location().Coord(), cyl.Axis().Direction().Coord(),
+                                                           cyl.Radius())
+        elif t == GeomAbs_Sphere:
             sph = surface.Sphere()
-            d = np.abs(np.linalg.norm(p - np.array(sph.Location().Coord()), axis=1) - sph.Radius())
+            kind[k], origin[k], radius[k] = 2, sph.Location().Coord(), sph.Radius()
         else:
             triangulation = BRep_Tool.Triangulation_s(face, TopLoc_Location())
-            d = np.array([0.0 if triangulation is None else float(triangulation.Deflection())])
-        worst = max(worst, float(d.max()))
-    return worst
+            worst = max(worst, 0.0 if triangulation is None else float(triangulation.Deflection()))
+    keep = np.flatnonzero((ids >= 0) & (ids < len(used)))
+    f = ids[keep]
+    keep, f = keep[kind[f] < 3], f[kind[f] < 3]
+    tri = np.asarray(vertices, float)[np.asarray(faces, np.int64)[keep]]  # (m, 3, 3)
+    samples = np.concatenate([tri.mean(axis=1)[:, None], 0.5 * (tri + np.roll(tri, -1, axis=1))], axis=1)
+    q = samples - origin[f][:, None, :]  # (m, 4, 3): the centroid and edge midpoints from each surface's origin
+    along = np.einsum("msk,mk->ms", q, direction[f])
+    d = np.where((kind[f] == 0)[:, None], np.abs(along), 0.0)
+    round_ = kind[f] > 0
+    if round_.any():
+        square = (q[round_] * q[round_]).sum(axis=2)
+        r = np.where((kind[f][round_] == 1)[:, None], np.sqrt(np.maximum(square - along[round_] ** 2, 0.0)),
+                     np.sqrt(square))
+        d[round_] = np.abs(r - radius[f][round_][:, None])
+    return max(worst, float(d.max(initial=0.0)))
 
 
 #: How far (mm) a split pinched edge's new midpoint is pulled into its own sheet.
@@ -918,7 +1002,9 @@ class PartMeshJobs:
     to be had (no fork, a daemon process), :meth:`result` meshes them here
     instead, as it meshes those of a worker that died. ``shapes``: ``{name:
     build123d Shape}``; ``volumes``: ``{name: B-rep volume mm^3}`` where known;
-    ``labels``: ``{name: what errors call it}``.
+    ``labels``: ``{name: what errors call it}``. :meth:`completed` hands them
+    out as they are done, so the caller can go on with the first while the
+    others are meshed.
     """
 
     def __init__(self, shapes: Mapping[str, object], deflection_mm: float = STL_DEFLECTION_MM,
@@ -930,6 +1016,7 @@ class PartMeshJobs:
                       for name, shape in shapes.items()}
         workers = min(default_workers() if workers is None else int(workers), len(self._jobs))
         self._pool = self._futures = None
+        self._done: dict[str, PartMesh] = {}
         if workers > 1 and "fork" in multiprocessing.get_all_start_methods():  # spawned ones would not inherit
             self._token = id(self)
             _TO_MESH[self._token] = self._jobs  # before the first submit: the workers fork then
@@ -947,19 +1034,34 @@ class PartMeshJobs:
             self._pool = None
             _TO_MESH.pop(self._token, None)
 
-    def result(self) -> dict[str, PartMesh]:
-        """``{name: PartMesh}`` in the order of ``shapes``; raises what :func:`part_mesh` raised."""
-        done: dict[str, PartMesh] = {}
+    def __len__(self) -> int:
+        """How many shapes are meshed."""
+        return len(self._jobs)
+
+    def completed(self) -> Iterator[tuple[str, PartMesh]]:
+        """``(name, PartMesh)`` of every shape as its mesh is done (in the order they finish; with no
+        workers, in the order of ``shapes``, meshed here); :meth:`result` then has them all."""
         if self._futures is not None:
+            names = {future: name for name, future in self._futures.items() if name not in self._done}
             try:
-                for name, future in self._futures.items():
-                    done[name] = future.result()
+                for future in as_completed(names):
+                    self._done[names[future]] = future.result()
+                    yield names[future], self._done[names[future]]
             except BrokenProcessPool:
                 pass  # a worker died (out of memory, say): what is missing is meshed here
-            finally:
-                self.close()
-        return {name: done[name] if name in done else part_mesh(shape, **kwargs)
-                for name, (shape, kwargs) in self._jobs.items()}
+        for name, (shape, kwargs) in self._jobs.items():
+            if name not in self._done:
+                self._done[name] = part_mesh(shape, **kwargs)
+                yield name, self._done[name]
+
+    def result(self) -> dict[str, PartMesh]:
+        """``{name: PartMesh}`` in the order of ``shapes``; raises what :func:`part_mesh` raised."""
+        try:
+            for _ in self.completed():
+                pass
+        finally:
+            self.close()
+        return {name: self._done[name] for name in self._jobs}
 
 
 def write_stl(mesh: PartMesh, path: str | os.PathLike) -> Path:
