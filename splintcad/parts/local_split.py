@@ -49,6 +49,7 @@ All lengths mm, volumes mm^3.
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import time
 from collections.abc import Callable, Sequence
@@ -65,14 +66,18 @@ from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeSolid
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepClass3d import BRepClass3d_SolidClassifier
+from OCP.BRepExtrema import BRepExtrema_DistShapeShape
 from OCP.BRepGProp import BRepGProp_Domain, BRepGProp_Face, BRepGProp_Vinert
 from OCP.BRepTools import BRepTools_ReShape
-from OCP.GeomAbs import GeomAbs_Plane
+from OCP.BRepTopAdaptor import BRepTopAdaptor_FClass2d
+from OCP.GeomAbs import (GeomAbs_Circle, GeomAbs_Cone, GeomAbs_Cylinder, GeomAbs_Ellipse, GeomAbs_Line, GeomAbs_Plane,
+                         GeomAbs_Sphere)
+from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt, gp_Pnt2d
 from OCP.IntTools import IntTools_Context
 from OCP.TopAbs import (TopAbs_EDGE, TopAbs_FACE, TopAbs_FORWARD, TopAbs_IN, TopAbs_ON, TopAbs_OUT, TopAbs_REVERSED,
                         TopAbs_VERTEX)
-from OCP.TopExp import TopExp
+from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopoDS import TopoDS, TopoDS_Iterator, TopoDS_Shape, TopoDS_Shell
 from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape, TopTools_ListOfShape
 from scipy.sparse import coo_matrix
@@ -115,6 +120,8 @@ class LocalSplit:
     local_faces: lattice faces that went into the fuse (of ``lattice_faces``).
     unfused: the holders (indices) no part of which lies inside the lattice: not fused to it.
     near_faces: per part, its faces made by the fuse (all its faces within reach of the gap).
+    near_boxes: per part, the boxes ((n, 6) mm) of ``near_faces``, as :func:`face_boxes` (by the jobs).
+    apart: per part, :func:`face_separation` of its ``near_faces`` (mm from the plane, signed by side).
     seconds: wall time per step.
     """
 
@@ -128,6 +135,8 @@ class LocalSplit:
     lattice_faces: int
     unfused: tuple[int, ...] = ()
     near_faces: dict[str, list] = field(default_factory=dict, repr=False)
+    near_boxes: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    apart: dict[str, float] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
 
 
@@ -239,6 +248,139 @@ class _Solid:
 
 
 OUT, IN, ON = 0, 1, 2
+
+
+# --------------------------------------------------------------------------- distance from the split plane
+
+
+def plane_face(plane, offset_mm: float, half_size_mm: float) -> TopoDS_Shape:
+    """A square planar face of the split plane moved ``offset_mm`` along its normal."""
+    p = plane.point + offset_mm * plane.normal
+    pln = gp_Pln(gp_Pnt(*p.tolist()), gp_Dir(*plane.normal.tolist()))
+    return BRepBuilderAPI_MakeFace(pln, -half_size_mm, half_size_mm, -half_size_mm, half_size_mm).Face()
+
+
+def bbox_radius(shape: TopoDS_Shape, centre: np.ndarray) -> float:
+    """How far (mm) the bounding box of ``shape`` reaches from ``centre`` (3,) at most."""
+    box = Bnd_Box()
+    BRepBndLib.Add_s(shape, box)
+    lo, hi = np.array(box.CornerMin().Coord()), np.array(box.CornerMax().Coord())
+    return float(np.linalg.norm(np.maximum(np.abs(lo - centre), np.abs(hi - centre))))
+
+
+def separation(shape: TopoDS_Shape, plane) -> float:
+    """Smallest distance (mm) of ``shape`` from the split plane, signed by the side it lies on.
+
+    Exact (OCCT's BRepExtrema against a plane face larger than the shape);
+    two parts with separations >= +g and <= -g cannot share any volume.
+    """
+    size = 2.0 * bbox_radius(shape, plane.point) + 10.0
+    dist = BRepExtrema_DistShapeShape(shape, plane_face(plane, 0.0, size))
+    if not dist.IsDone():
+        raise StageError("distance of a part from the split plane failed")
+    vertex = TopoDS.Vertex_s(TopExp_Explorer(shape, TopAbs_VERTEX).Current())
+    side = float(plane.signed_distance(np.array(BRep_Tool.Pnt_s(vertex).Coord())))
+    return float(np.copysign(dist.Value(), side))
+
+
+def face_separation(faces: Sequence[TopoDS_Shape], plane, side: int,
+                    boxes: np.ndarray | None = None) -> float:
+    """:func:`separation` of the part that ``faces`` bound on ``side`` (+1 top, -1 bottom), exact, doing
+    the costly distance only where it can decide: a planar face parallel to the split plane lies at
+    the distance of any of its points, and a face whose bounding box keeps farther than the nearest of
+    those cannot be nearer. Of the rest, a face of a plane, cylinder or cone comes nearest on its
+    boundary (the height over the plane is linear along the surface's straight lines), a sphere on its
+    boundary or at its point nearest the plane, if that lies in the face; lines, circles and ellipses
+    are measured in closed form (:func:`_edge_low`, once per edge). BRepExtrema measures the faces left.
+    ``boxes``: the faces' boxes ((n, 6) mm, :func:`face_boxes`), if made already."""
+    faces = list(faces)
+    n, p0 = np.asarray(plane.normal, float), np.asarray(plane.point, float)
+    nearest = float("inf")
+    rest, kinds, which = [], [], []
+    for k, f in enumerate(faces):
+        surface = BRepAdaptor_Surface(f)
+        kind = surface.GetType()
+        if kind == GeomAbs_Plane:
+            normal = np.array(surface.Plane().Axis().Direction().Coord())
+            if abs(abs(float(normal @ plane.normal)) - 1.0) < 1e-12:
+                vertex = TopoDS.Vertex_s(TopExp_Explorer(f, TopAbs_VERTEX).Current())
+                nearest = min(nearest, side * float(plane.signed_distance(np.array(BRep_Tool.Pnt_s(vertex).Coord()))))
+                continue
+        rest.append(f)
+        kinds.append((kind, surface))
+        which.append(k)
+    if rest:
+        boxes = face_boxes(rest) if boxes is None else np.asarray(boxes, float).reshape(-1, 6)[which]
+        centre, extent = 0.5 * (boxes[:, :3] + boxes[:, 3:]), 0.5 * (boxes[:, 3:] - boxes[:, :3])
+        low = side * ((centre - plane.point) @ plane.normal) - extent @ np.abs(plane.normal)
+        measure = []  # faces for BRepExtrema
+        seen, lows = TopTools_IndexedMapOfShape(), []  # the edges measured, and their lows
+        for f, (kind, surface), lo in zip(rest, kinds, low.tolist()):
+            if lo >= nearest:
+                continue
+            value = None
+            if kind in (GeomAbs_Plane, GeomAbs_Cylinder, GeomAbs_Cone, GeomAbs_Sphere):
+                edges = []
+                for e in subshapes(f, TopAbs_EDGE):  # an edge bounds two of the faces: measured once
+                    i = seen.FindIndex(e)
+                    if not i:
+                        i = seen.Add(e)
+                        lows.append(_edge_low(TopoDS.Edge_s(e), n, p0, side))
+                    edges.append(lows[i - 1])
+                if edges and all(e is not None for e in edges):
+                    value = min(edges)
+                    if kind == GeomAbs_Sphere:
+                        sphere = surface.Sphere()
+                        c = np.array(sphere.Location().Coord())
+                        lowest = side * float((c - p0) @ n) - sphere.Radius()
+                        if lowest < value:
+                            q = c - side * sphere.Radius() * n
+                            uv = GeomAPI_ProjectPointOnSurf(gp_Pnt(*q.tolist()), BRep_Tool.Surface_s(f))
+                            u, v = uv.LowerDistanceParameters()
+                            state = BRepTopAdaptor_FClass2d(TopoDS.Face_s(f), 1e-7).Perform(gp_Pnt2d(u, v), True)
+                            if state != TopAbs_OUT:
+                                value = lowest
+            if value is None:
+                measure.append(f)
+            else:
+                nearest = min(nearest, value)
+        if measure:
+            nearest = min(nearest, side * separation(compound(measure), plane))
+    return side * nearest
+
+
+def _edge_low(edge, normal: np.ndarray, point: np.ndarray, side: int) -> float | None:
+    """The least height (mm, times ``side``) over the plane (``normal``, ``point``) along a line, circle
+    or ellipse edge, exact (an arc's ``h0 + A cos t + B sin t`` at its minimum, if in its range, or
+    an end), or at a degenerate edge's point; None for other curves."""
+    def height(p) -> float:
+        return side * float((np.array(p.Coord()) - point) @ normal)
+
+    if BRep_Tool.Degenerated_s(edge):  # a sphere's pole: one point
+        return height(BRep_Tool.Pnt_s(TopExp.FirstVertex_s(edge)))
+    curve = BRepAdaptor_Curve(edge)
+    kind = curve.GetType()
+    if kind not in (GeomAbs_Line, GeomAbs_Circle, GeomAbs_Ellipse):
+        return None
+    t0, t1 = curve.FirstParameter(), curve.LastParameter()
+
+    ends = min(height(curve.Value(t0)), height(curve.Value(t1)))
+    if kind == GeomAbs_Line:
+        return ends
+    if kind == GeomAbs_Circle:
+        conic = curve.Circle()
+        a = b = conic.Radius()
+    else:
+        conic = curve.Ellipse()
+        a, b = conic.MajorRadius(), conic.MinorRadius()
+    frame = conic.Position()  # point(t) = centre + a cos t X + b sin t Y
+    big_a = side * a * float(np.array(frame.XDirection().Coord()) @ normal)
+    big_b = side * b * float(np.array(frame.YDirection().Coord()) @ normal)
+    t_min = math.atan2(-big_b, -big_a)
+    t_min = t0 + (t_min - t0) % (2.0 * math.pi)
+    if t_min <= t1:
+        return min(ends, height(conic.Location()) - math.hypot(big_a, big_b))
+    return ends
 
 
 # --------------------------------------------------------------------------- the split
@@ -401,6 +543,8 @@ class _Kept:
     whole: (local face index, side) of the lattice faces it keeps unsplit (as they are).
     dropped_mm3: the volume the lattice faces (and pieces) it drops added to the lattice's.
     fused: the holders with a piece inside the lattice.
+    boxes: the boxes ((n, 6) mm) of the pieces, then of the caps (plane 0's, then 1's).
+    apart: per side (+1, -1), :func:`face_separation` of the pieces, caps and whole faces of that side.
     seconds: wall time per step.
     """
 
@@ -413,19 +557,24 @@ class _Kept:
     whole: list
     dropped_mm3: float
     fused: set
+    boxes: np.ndarray
+    apart: dict
     seconds: dict
 
 
 def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], holder_ids: Sequence[int],
                holders: Sequence[TopoDS_Shape], cutters: Sequence[TopoDS_Shape | None], bars: BarSet,
-               p0: np.ndarray, n: np.ndarray, half: float, size: float,
-               known_volumes: np.ndarray | None, threads: bool = True) -> _Kept:
+               plane, half: float, size: float, known_volumes: np.ndarray | None, local_boxes: np.ndarray,
+               threads: bool = True) -> _Kept:
     """One general fuse of the local faces ``face_ids`` with the holders ``holder_ids`` (their cutters)
-    and the two planes (squares ``2 size`` wide), and which of its pieces the union keeps, with their
-    volumes. ``known_volumes`` (per local face, mm^3, NaN unknown) serve the faces left whole.
+    and the two planes at ``half`` either side of ``plane`` (squares ``2 size`` wide), and which of its
+    pieces the union keeps, with their volumes, boxes and distances from the plane (what the checks
+    ask of them, measured here beside the other jobs). ``known_volumes`` (per local face, mm^3, NaN
+    unknown) serve the faces left whole; ``local_boxes`` ((m, 6) mm) are the local faces' boxes.
     ``threads``: OCCT's own threads (not in a forked process: its thread pool stays behind)."""
     times: dict[str, float] = {}
     t, cpu = time.perf_counter(), time.process_time()
+    n, p0 = np.asarray(plane.normal, float), np.asarray(plane.point, float)
     mine = [local_faces[j] for j in face_ids]
     lb = face_boxes(mine) if mine else np.zeros((0, 6))
     holder_solids = {k: _Solid(holders[k]) for k in holder_ids}
@@ -583,9 +732,21 @@ def _fuse_keep(local_faces: Sequence[TopoDS_Shape], face_ids: Sequence[int], hol
     if not BRepCheck_Analyzer(compound(made), True, threads).IsValid():
         raise LocalSplitError("local split: BRepCheck finds a split face invalid")
     times["check"] = time.perf_counter() - t
+    t = time.perf_counter()
+    boxes = face_boxes(new + caps[0] + caps[1]).reshape(-1, 6)
+    cap_rows = [np.arange(len(new), len(new) + len(caps[0])), np.arange(len(new) + len(caps[0]), len(boxes))]
+    side_of = np.array(sides, int)
+    apart = {}
+    for sign, c in ((1, 0), (-1, 1)):
+        rows = np.nonzero(side_of == sign)[0]
+        whole_ids = [j for j, s in whole_kept if s == sign]
+        apart[sign] = face_separation([new[i] for i in rows.tolist()] + [local_faces[j] for j in whole_ids] + caps[c],
+                                      plane, sign, np.concatenate([boxes[rows], local_boxes[whole_ids].reshape(-1, 6),
+                                                                   boxes[cap_rows[c]]]))
+    times["separation"] = time.perf_counter() - t
     times["job_cpu"] = time.process_time() - cpu
-    return _Kept(new, np.array(sides, int), np.array(lat, bool), volume, [caps[0], caps[1]], cap_volumes,
-                 whole_kept, dropped, fused, times)
+    return _Kept(new, side_of, np.array(lat, bool), volume, [caps[0], caps[1]], cap_volumes,
+                 whole_kept, dropped, fused, boxes, apart, times)
 
 
 
@@ -624,7 +785,7 @@ def _split_job(k: int) -> tuple:
     face_ids, holder_ids = job["jobs"][k]
     try:
         kept = _fuse_keep(job["local_faces"], face_ids, holder_ids, job["holders"], job["cutters"], job["bars"],
-                          job["p0"], job["n"], job["half"], job["size"], job["known"], threads=False)
+                          job["plane"], job["half"], job["size"], job["known"], job["local_boxes"], threads=False)
     except LocalSplitError as exc:
         return ("error", exc.problem, exc.holders)
     return ("ok",) + _job_out(kept, job["edges"], job["vertices"])
@@ -794,15 +955,16 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
 
     t = time.perf_counter()
     if len(plan) == 1:
-        kept = [_fuse_keep(local_faces, plan[0][0], plan[0][1], holders, cutters, bars, p0, n, half, size, known)]
+        kept = [_fuse_keep(local_faces, plan[0][0], plan[0][1], holders, cutters, bars, plane, half, size, known,
+                           fb[local_idx])]
     else:
         edges, vertices = TopTools_IndexedMapOfShape(), TopTools_IndexedMapOfShape()
         comp = compound(local_faces)
         TopExp.MapShapes_s(comp, TopAbs_EDGE, edges)
         TopExp.MapShapes_s(comp, TopAbs_VERTEX, vertices)
         _JOB = {"jobs": plan, "local_faces": local_faces, "holders": list(holders), "cutters": list(cutters),
-                "bars": bars, "p0": p0, "n": n, "half": half, "size": size, "known": known,
-                "edges": edges, "vertices": vertices}
+                "bars": bars, "plane": plane, "half": half, "size": size, "known": known,
+                "local_boxes": fb[local_idx], "edges": edges, "vertices": vertices}
         try:
             merged, times["jobs"] = _run_jobs(len(plan), edges, vertices)
         finally:
@@ -820,7 +982,8 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     # The boundary: (face, side, from the lattice, volume), the unsplit local faces with what the builder measured.
     boundary = []
     for k in kept:
-        boundary += list(zip(k.pieces, k.side.tolist(), k.from_lattice.tolist(), k.volume.tolist()))
+        boundary += list(zip(k.pieces, k.side.tolist(), k.from_lattice.tolist(), k.volume.tolist(),
+                             k.boxes[:len(k.pieces)]))
     whole = [(j, side) for k in kept for j, side in k.whole]
     if whole:
         idx = [j for j, _ in whole]
@@ -829,11 +992,13 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
         if missing.any():
             vols = vols.copy()
             vols[missing] = _face_volumes([local_faces[j] for j in np.array(idx)[missing].tolist()], FAR_REL_ERROR)
-        boundary += [(local_faces[j], side, True, float(v)) for (j, side), v in zip(whole, vols.tolist())]
+        boundary += [(local_faces[j], side, True, float(v), fb[local_idx[j]])
+                     for (j, side), v in zip(whole, vols.tolist())]
     caps = {c: [f for k in kept for f in k.caps[c]] for c in (0, 1)}
+    cap_boxes = {c: [k.boxes[len(k.pieces) + len(k.caps[0]) * c:][:len(k.caps[c])] for k in kept] for c in (0, 1)}
     cap_vol = {c: np.concatenate([k.cap_volumes[c] for k in kept]) for c in (0, 1)}
-    sides = np.array([s for _, s, _, _ in boundary], int)
-    piece_vol = np.array([v for _, _, _, v in boundary], float)
+    sides = np.array([s for _, s, _, _, _ in boundary], int)
+    piece_vol = np.array([v for _, _, _, v, _ in boundary], float)
     groups_of, side_lists = {}, {}
     for name, sign, far_mask, cap in (("top", 1, far_top, 0), ("bottom", -1, far_bottom, 1)):
         far_idx = np.nonzero(far_mask)[0].tolist()
@@ -849,13 +1014,13 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     else:
         lattice_vol = _face_volumes(faces, FAR_REL_ERROR)
     far_vol = np.where(far, lattice_vol, 0.0)
-    from_lattice = np.array([lat for _, _, lat, _ in boundary], bool)
+    from_lattice = np.array([lat for _, _, lat, _, _ in boundary], bool)
     # The union without the gap: the lattice's volume, less its local pieces inside holders and
     # cutters, plus the holders' and cutters' pieces on the union's boundary. Its difference from
     # top + bottom + gap + crumbs is that of the local faces from their pieces.
     unsplit = float(lattice_vol.sum() - sum(k.dropped_mm3 for k in kept) + piece_vol[~from_lattice].sum())
     gap = float(piece_vol[sides == 0].sum() - cap_vol[0].sum() - cap_vol[1].sum())
-    out, volumes, dropped, near = {}, {}, {}, {}
+    out, volumes, dropped, near, near_boxes = {}, {}, {}, {}, {}
     for name, (far_idx, mine, cap) in side_lists.items():
         side_faces = [faces[i] for i in far_idx] + [boundary[k][0] for k in mine] + caps[cap]
         side_vols = np.concatenate([far_vol[far_idx], piece_vol[mine], cap_vol[cap]])
@@ -871,6 +1036,9 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
         volumes[name] = main[1]
         dropped[name] = rest
         near[name] = [boundary[k][0] for k in mine] + caps[cap]
+        near_boxes[name] = np.concatenate([np.array([boundary[k][4] for k in mine]).reshape(-1, 6)] + cap_boxes[cap])
     times["volumes"] = time.perf_counter() - t
+    # The nearest face of a side is the nearest of the jobs' nearest ones.
+    apart = {"top": min(k.apart[1] for k in kept), "bottom": max(k.apart[-1] for k in kept)}
     return LocalSplit(out["top"], out["bottom"], volumes, unsplit, gap, dropped, len(local_faces), len(faces),
-                      unfused, near, {k: round(v, 3) for k, v in times.items()})
+                      unfused, near, near_boxes, apart, {k: round(v, 3) for k, v in times.items()})

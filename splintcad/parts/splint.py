@@ -64,7 +64,6 @@ from .split import (
     FaceBoxes,
     coaxiality,
     common_volume,
-    face_separation,
     fuse_holders,
     hole_radii,
     is_valid,
@@ -491,7 +490,9 @@ def make_splint(
         parts.append(part)
     holder_facts = []
     worst = 0.0
-    near = {k: FaceBoxes(cut["near"][k]) for k in PART_NAMES}  # boxes made once for all the holes
+    # Boxes made once for all the holes (after a local split by its jobs, with its faces).
+    near = {k: FaceBoxes(cut["near"][k]) if cut["method"] != "local" else FaceBoxes.of(*cut["near"][k])
+            for k in PART_NAMES}
     for p, h, fitted in zip(placements, placed, conform_facts):
         facts = {**p.as_dict(), **fitted}
         facts["template"] = h.name
@@ -511,9 +512,8 @@ def make_splint(
     dropped = sum(sum(v) for v in cut["dropped"].values())
     # No common volume: each part lies wholly on its side of the gap (exact distances from the plane;
     # after a local split, of the faces it made: the others lie beyond the gap by their boxes).
-    apart = ({k: face_separation(near[k].faces, plane, sign, near[k].boxes)
-              for k, sign in zip(PART_NAMES, (1, -1))} if cut["method"] == "local"
-             else {k: separation(cut["near"][k], plane) for k in PART_NAMES})
+    apart = dict(cut["apart"]) if cut["method"] == "local" else {k: separation(cut["near"][k], plane)
+                                                                 for k in PART_NAMES}
     half_gap = 0.5 * params.split_gap_mm
     if apart["top"] < half_gap - 1e-6 or apart["bottom"] > -half_gap + 1e-6:
         raise StageError(f"the parts reach across the split gap (top {apart['top']:+.4f} mm, bottom "
@@ -641,7 +641,8 @@ def _split_parts(solid: Any, placed: list, placements: list, recut: list, plane:
                 "gap": loc.gap_volume_mm3, "dropped": loc.dropped, "method": "local",
                 "local_faces": f"{loc.local_faces} of {loc.lattice_faces}",
                 "valid": {"top": True, "bottom": True}, "closed": {"top": True, "bottom": True},
-                "near": {k: compound(v) for k, v in loc.near_faces.items()}, "seconds": seconds}
+                "near": {k: (v, loc.near_boxes[k]) for k, v in loc.near_faces.items()}, "apart": loc.apart,
+                "seconds": seconds}
     t = time.perf_counter()
     fused = fuse_holders(solid.part.wrapped, holders, [c for c in recut if c is not None])
     n_fused = len(solids_of(fused))

@@ -21,20 +21,13 @@ All lengths mm, volumes mm^3.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from OCP.BRep import BRep_Tool
-from OCP.BRepAdaptor import BRepAdaptor_Curve
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse, BRepAlgoAPI_Splitter
-from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
-from OCP.GeomAbs import GeomAbs_Circle, GeomAbs_Ellipse, GeomAbs_Line
-from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
-from OCP.TopExp import TopExp
 from OCP.TopoDS import TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 
@@ -42,7 +35,8 @@ from ..brep.occ import compound, is_valid, solids_of, subshapes, volume_and_cent
 from ..errors import StageError
 from ..templates import axis_deviation
 from .holders import SplitPlane
-from .local_split import face_boxes
+from .local_split import (  # noqa: F401  (face_separation, separation re-exported)
+    bbox_radius, face_boxes, face_separation, plane_face, separation)
 
 #: A dropped fragment larger than this fraction of its part's volume is an error, not a crumb.
 MAX_FRAGMENT_FRACTION = 0.01
@@ -116,23 +110,6 @@ class SplitResult:
     seconds: float = 0.0
 
 
-def _plane_face(plane: SplitPlane, offset_mm: float, half_size_mm: float) -> TopoDS_Shape:
-    """A square planar face of the split plane moved ``offset_mm`` along its normal."""
-    p = plane.point + offset_mm * plane.normal
-    pln = gp_Pln(gp_Pnt(*p.tolist()), gp_Dir(*plane.normal.tolist()))
-    return BRepBuilderAPI_MakeFace(pln, -half_size_mm, half_size_mm, -half_size_mm, half_size_mm).Face()
-
-
-def _bbox_radius(shape: TopoDS_Shape, centre: np.ndarray) -> float:
-    from OCP.Bnd import Bnd_Box
-    from OCP.BRepBndLib import BRepBndLib
-
-    box = Bnd_Box()
-    BRepBndLib.Add_s(shape, box)
-    lo, hi = np.array(box.CornerMin().Coord()), np.array(box.CornerMax().Coord())
-    return float(np.linalg.norm(np.maximum(np.abs(lo - centre), np.abs(hi - centre))))
-
-
 def _keep_largest(pieces: list[tuple[TopoDS_Shape, float]], name: str) -> tuple[TopoDS_Shape, list[float]]:
     """The largest piece and the volumes of the others; raises if an "other" is no crumb."""
     if not pieces:
@@ -155,9 +132,9 @@ def split(shape: TopoDS_Shape, plane: SplitPlane, gap_mm: float = 0.3) -> SplitR
     t0 = time.perf_counter()
     if gap_mm < 0:
         raise ValueError(f"gap_mm must be >= 0, got {gap_mm}")
-    size = 2.0 * _bbox_radius(shape, plane.point) + 10.0
+    size = 2.0 * bbox_radius(shape, plane.point) + 10.0
     offsets = [0.5 * gap_mm, -0.5 * gap_mm] if gap_mm > 0 else [0.0]
-    tools = [_plane_face(plane, o, size) for o in offsets]
+    tools = [plane_face(plane, o, size) for o in offsets]
     pieces = solids_of(_boolean(BRepAlgoAPI_Splitter(), [shape], tools, "split"))
     sides: dict[str, list[tuple[TopoDS_Shape, float]]] = {"top": [], "bottom": []}
     gap_volume = 0.0
@@ -220,137 +197,12 @@ class FaceBoxes:
         self.faces = subshapes(wrapped, TopAbs_FACE)
         self.boxes = face_boxes(self.faces).reshape(-1, 6)
 
-
-def separation(shape: TopoDS_Shape, plane: SplitPlane) -> float:
-    """Smallest distance (mm) of ``shape`` from the split plane, signed by the side it lies on.
-
-    Exact (OCCT's BRepExtrema against a plane face larger than the shape);
-    two parts with separations >= +g and <= -g cannot share any volume.
-    """
-    from OCP.BRep import BRep_Tool
-    from OCP.BRepExtrema import BRepExtrema_DistShapeShape
-    from OCP.TopAbs import TopAbs_VERTEX
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
-
-    size = 2.0 * _bbox_radius(shape, plane.point) + 10.0
-    dist = BRepExtrema_DistShapeShape(shape, _plane_face(plane, 0.0, size))
-    if not dist.IsDone():
-        raise StageError("distance of a part from the split plane failed")
-    vertex = TopoDS.Vertex_s(TopExp_Explorer(shape, TopAbs_VERTEX).Current())
-    side = float(plane.signed_distance(np.array(BRep_Tool.Pnt_s(vertex).Coord())))
-    return float(np.copysign(dist.Value(), side))
-
-
-def face_separation(faces: Sequence[TopoDS_Shape], plane: SplitPlane, side: int,
-                    boxes: np.ndarray | None = None) -> float:
-    """:func:`separation` of the part that ``faces`` bound on ``side`` (+1 top, -1 bottom), exact, doing
-    the costly distance only where it can decide: a planar face parallel to the split plane lies at
-    the distance of any of its points, and a face whose bounding box keeps farther than the nearest of
-    those cannot be nearer. Of the rest, a face of a plane, cylinder or cone comes nearest on its
-    boundary (the height over the plane is linear along the surface's straight lines), a sphere on its
-    boundary or at its point nearest the plane, if that lies in the face; lines, circles and ellipses
-    are measured in closed form (:func:`_edge_low`, once per edge). BRepExtrema measures the faces left.
-    ``boxes``: the faces' boxes ((n, 6) mm, :func:`face_boxes`), if made already."""
-    from OCP.BRep import BRep_Tool
-    from OCP.BRepAdaptor import BRepAdaptor_Surface
-    from OCP.BRepTopAdaptor import BRepTopAdaptor_FClass2d
-    from OCP.GeomAbs import GeomAbs_Cone, GeomAbs_Cylinder, GeomAbs_Plane, GeomAbs_Sphere
-    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
-    from OCP.gp import gp_Pnt2d
-    from OCP.TopAbs import TopAbs_EDGE, TopAbs_OUT, TopAbs_VERTEX
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
-    from OCP.TopTools import TopTools_IndexedMapOfShape
-
-    faces = list(faces)
-    n, p0 = np.asarray(plane.normal, float), np.asarray(plane.point, float)
-    nearest = float("inf")
-    rest, kinds, which = [], [], []
-    for k, f in enumerate(faces):
-        surface = BRepAdaptor_Surface(f)
-        kind = surface.GetType()
-        if kind == GeomAbs_Plane:
-            normal = np.array(surface.Plane().Axis().Direction().Coord())
-            if abs(abs(float(normal @ plane.normal)) - 1.0) < 1e-12:
-                vertex = TopoDS.Vertex_s(TopExp_Explorer(f, TopAbs_VERTEX).Current())
-                nearest = min(nearest, side * float(plane.signed_distance(np.array(BRep_Tool.Pnt_s(vertex).Coord()))))
-                continue
-        rest.append(f)
-        kinds.append((kind, surface))
-        which.append(k)
-    if rest:
-        boxes = face_boxes(rest) if boxes is None else np.asarray(boxes, float).reshape(-1, 6)[which]
-        centre, extent = 0.5 * (boxes[:, :3] + boxes[:, 3:]), 0.5 * (boxes[:, 3:] - boxes[:, :3])
-        low = side * ((centre - plane.point) @ plane.normal) - extent @ np.abs(plane.normal)
-        measure = []  # faces for BRepExtrema
-        seen, lows = TopTools_IndexedMapOfShape(), []  # the edges measured, and their lows
-        for f, (kind, surface), lo in zip(rest, kinds, low.tolist()):
-            if lo >= nearest:
-                continue
-            value = None
-            if kind in (GeomAbs_Plane, GeomAbs_Cylinder, GeomAbs_Cone, GeomAbs_Sphere):
-                edges = []
-                for e in subshapes(f, TopAbs_EDGE):  # an edge bounds two of the faces: measured once
-                    i = seen.FindIndex(e)
-                    if not i:
-                        i = seen.Add(e)
-                        lows.append(_edge_low(TopoDS.Edge_s(e), n, p0, side))
-                    edges.append(lows[i - 1])
-                if edges and all(e is not None for e in edges):
-                    value = min(edges)
-                    if kind == GeomAbs_Sphere:
-                        sphere = surface.Sphere()
-                        c = np.array(sphere.Location().Coord())
-                        lowest = side * float((c - p0) @ n) - sphere.Radius()
-                        if lowest < value:
-                            q = c - side * sphere.Radius() * n
-                            uv = GeomAPI_ProjectPointOnSurf(gp_Pnt(*q.tolist()), BRep_Tool.Surface_s(f))
-                            u, v = uv.LowerDistanceParameters()
-                            state = BRepTopAdaptor_FClass2d(TopoDS.Face_s(f), 1e-7).Perform(gp_Pnt2d(u, v), True)
-                            if state != TopAbs_OUT:
-                                value = lowest
-            if value is None:
-                measure.append(f)
-            else:
-                nearest = min(nearest, value)
-        if measure:
-            nearest = min(nearest, side * separation(compound(measure), plane))
-    return side * nearest
-
-
-def _edge_low(edge, normal: np.ndarray, point: np.ndarray, side: int) -> float | None:
-    """The least height (mm, times ``side``) over the plane (``normal``, ``point``) along a line, circle
-    or ellipse edge, exact (an arc's ``h0 + A cos t + B sin t`` at its minimum, if in its range, or
-    an end), or at a degenerate edge's point; None for other curves."""
-    def height(p) -> float:
-        return side * float((np.array(p.Coord()) - point) @ normal)
-
-    if BRep_Tool.Degenerated_s(edge):  # a sphere's pole: one point
-        return height(BRep_Tool.Pnt_s(TopExp.FirstVertex_s(edge)))
-    curve = BRepAdaptor_Curve(edge)
-    kind = curve.GetType()
-    if kind not in (GeomAbs_Line, GeomAbs_Circle, GeomAbs_Ellipse):
-        return None
-    t0, t1 = curve.FirstParameter(), curve.LastParameter()
-
-    ends = min(height(curve.Value(t0)), height(curve.Value(t1)))
-    if kind == GeomAbs_Line:
-        return ends
-    if kind == GeomAbs_Circle:
-        conic = curve.Circle()
-        a = b = conic.Radius()
-    else:
-        conic = curve.Ellipse()
-        a, b = conic.MajorRadius(), conic.MinorRadius()
-    frame = conic.Position()  # point(t) = centre + a cos t X + b sin t Y
-    big_a = side * a * float(np.array(frame.XDirection().Coord()) @ normal)
-    big_b = side * b * float(np.array(frame.YDirection().Coord()) @ normal)
-    t_min = math.atan2(-big_b, -big_a)
-    t_min = t0 + (t_min - t0) % (2.0 * math.pi)
-    if t_min <= t1:
-        return min(ends, height(conic.Location()) - math.hypot(big_a, big_b))
-    return ends
+    @classmethod
+    def of(cls, faces: Sequence[TopoDS_Shape], boxes: np.ndarray) -> "FaceBoxes":
+        """The faces with their boxes made already ((n, 6) mm, as :func:`face_boxes`)."""
+        out = cls.__new__(cls)
+        out.faces, out.boxes = list(faces), np.asarray(boxes, float).reshape(-1, 6)
+        return out
 
 
 def hole_radii(holder: Any) -> list[float]:
