@@ -68,7 +68,7 @@ def _finish(ax, points2d: np.ndarray, title: str, pad: float | None = None) -> N
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
-    ax.set_title(title, fontsize=10)
+    ax.set_title(title, fontsize=10, y=1.0)  # placed, not looked for: no axis labels are above it
     ax.set_xlabel("along the limb axis, mm", fontsize=8)
     ax.tick_params(labelsize=7)
 
