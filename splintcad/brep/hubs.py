@@ -32,6 +32,7 @@ whole solid. A failure raises :class:`~splintcad.errors.StageError`.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass
 
@@ -59,7 +60,7 @@ from ..errors import StageError
 from ..progress import track
 from .bars import BarSet, bar_trims, sphere_frames
 from .hub_cluster import HubRegion, union_faces
-from .hub_faces import NotDirect, hub_faces
+from .hub_faces import NotDirect, hub_faces, many_hub_faces
 from .hub_plan import bar_frames, envelope_reach, plan_clusters, plan_cuts, plan_tilted_cuts
 from .mesh_check import CHECK_SEGMENTS, VOLUME_TOLERANCE, mesh_of_segments
 from .occ import compound, from_binary, fuse, solids_of, subshapes, to_binary, volume_and_centre
@@ -564,14 +565,22 @@ def _direct_hub(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | No
     (:func:`splintcad.brep.hub_faces.hub_faces`); ``owner`` as :func:`_owners` gives it (default: every bar
     cut), ``tilt`` as :func:`plan_tilted_cuts` gives it (default: none). With ``volumes`` also what
     each of its faces adds to the volume (mm^3, closed form, as :func:`face_volumes` integrates them)."""
+    args = _direct_hub_args(bars, node, cut, owner, tilt)
+    out = hub_faces(*args, volumes=volumes)
+    return (*out[:2], args[5], *out[2:])
+
+
+def _direct_hub_args(bars: BarSet, node: int, cut: np.ndarray, owner: np.ndarray | None = None,
+                     tilt: np.ndarray | None = None) -> tuple:
+    """The arguments of :func:`~splintcad.brep.hub_faces.hub_faces` for ``node``'s hub (see
+    :func:`_direct_hub`; the bar signs are the sixth); raises NotDirect for a hub without bars."""
     g = _geometry(bars)
     owner = np.full(len(bars.edges), CUT) if owner is None else owner
     ks, sign, v_cut, origin, tilts = _hub_bars(bars, node, cut, owner, tilt)
     if not len(ks):
         raise NotDirect("the node's hub has no bars")
-    out = hub_faces(bars.nodes[node], float(bars.node_radius[node]), bars.bar_radius[ks],
-                    g["d"][ks], g["seam"][ks], sign, v_cut, origin, tilts, volumes)
-    return (*out[:2], sign, *out[2:])
+    return (bars.nodes[node], float(bars.node_radius[node]), bars.bar_radius[ks], g["d"][ks], g["seam"][ks],
+            sign, v_cut, origin, tilts)
 
 
 def run_direct(job: DirectJob) -> DirectResult:
@@ -579,20 +588,33 @@ def run_direct(job: DirectJob) -> DirectResult:
     bars = current_bars()
     nodes, cut, tilt = job.nodes, job.cut, job.tilt
     faces, refused, per_face = [], [], []
+    args: dict[int, tuple] = {}
     for node in nodes.tolist():
         try:
-            hub, _, _, volumes = _direct_hub(bars, node, cut, tilt=tilt, volumes=True)
+            args[node] = _direct_hub_args(bars, node, cut, tilt=tilt)
         except NotDirect:
+            pass
+    # Built side by side, their pcurves fitted together (the same faces as one by one).
+    built = dict(zip(args, many_hub_faces(list(args.values()), volumes=True)))
+    for node in nodes.tolist():
+        hub = built.get(node)
+        if hub is None or isinstance(hub, NotDirect):
             refused.append(node)
             continue
-        faces += hub
-        per_face.append(volumes)  # in closed form
+        faces += hub[0]
+        per_face.append(hub[2])  # in closed form
     per_face = np.concatenate(per_face) if per_face else np.zeros(0)
     return DirectResult(to_binary(compound(faces)), tuple(refused), float(per_face.sum()), tuple(per_face.tolist()))
 
 
 DIRECT_BATCH = 8
 """One-node hubs per worker job: enough that a job's overhead (passing binary BRep) is small beside building them."""
+
+MESH_AFTER = 0.75
+"""Fraction of the one-node hub jobs queued before the final check's mesh union (the rest after it).
+It takes about half as long as all the hubs, so this way it runs beside the last hubs, the sewing
+and the check, and ends with them rather than alone after them (or stealing a core from the hubs
+when queued first)."""
 
 
 def fuse_hubs(bars: BarSet, workers: int,
@@ -604,8 +626,8 @@ def fuse_hubs(bars: BarSet, workers: int,
     where they cross (:func:`_cluster_union`); what cannot be built so is
     fused (:func:`run_cluster`). All of it runs in ``workers`` processes, in a
     fixed order (deterministic); the mesh union of everything for the final check is
-    queued behind them (:class:`~splintcad.brep.workers.PendingMesh`), still running while
-    this process sews and the solid is checked.
+    queued behind most of them (:data:`MESH_AFTER`, :class:`~splintcad.brep.workers.PendingMesh`),
+    still running while this process sews and the solid is checked.
     """
     pool = worker_pool(bars, workers)
     mesh = None
@@ -629,10 +651,13 @@ def fuse_hubs(bars: BarSet, workers: int,
         fused_done = run(run_cluster, [ClusterJob(clusters[c], cut, direct, tilt) for c in fused])
         nodes = np.array([clusters[c][0] for c in np.nonzero(single)[0]], dtype=int)
         batches = [nodes[i:i + DIRECT_BATCH] for i in range(0, len(nodes), DIRECT_BATCH)]
-        direct_jobs = run(run_direct, [DirectJob(b, cut, tilt) for b in batches])
-        # Queued behind the hubs: the first worker they leave computes it while this process sews and checks.
+        # The mesh union is queued behind most of the hubs: one worker computes it while the other
+        # builds the last of them, and it runs on while this process sews and checks the solid.
+        head = int(round(MESH_AFTER * len(batches)))
+        first = run(run_direct, [DirectJob(b, cut, tilt) for b in batches[:head]])
         mesh = PendingMesh(pool)
-        direct_done = list(track(direct_jobs, "hubs", sizes=[len(b) for b in batches]))
+        rest = run(run_direct, [DirectJob(b, cut, tilt) for b in batches[head:]])
+        direct_done = list(track(itertools.chain(first, rest), "hubs", sizes=[len(b) for b in batches]))
         refused = [n for d in direct_done for n in d.refused]
         timing["direct_hubs"] = len(nodes) - len(refused)
         parts = list(track(fused_done, "clusters", total=len(fused))) + list(run(run_cluster, [ClusterJob(np.array([n]), cut, False, tilt)
