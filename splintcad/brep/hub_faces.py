@@ -111,6 +111,15 @@ class NotDirect(ValueError):
     """This hub's faces cannot be built directly; fuse it with a boolean instead."""
 
 
+def _max_last(x: np.ndarray) -> np.ndarray:
+    """``x.max(axis=-1)`` (the same numbers) as elementwise maxima of its last axis' slices: numpy
+    reduces a short last axis (a hub's few bars) several times slower."""
+    out = x[..., 0].copy()
+    for j in range(1, x.shape[-1]):
+        np.maximum(out, x[..., j], out=out)
+    return out
+
+
 def _cross(a, b) -> np.ndarray:
     """Cross product of two 3-vectors (np.cross costs 10x more on one pair)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
@@ -624,7 +633,7 @@ def _seams(poles: np.ndarray, a: np.ndarray, cos_alpha: float) -> tuple[np.ndarr
     rim = np.cos(phi)[None, :, None] * e1[:, None, :] + np.sin(phi)[None, :, None] * e2[:, None, :]  # (p, 36, 3)
     pts = (np.cos(theta)[None, None, :, None] * poles[:, None, None, :]
            + np.sin(theta)[None, None, :, None] * rim[:, :, None, :])  # (p, 36, 37, 3) seam half-circles
-    depth = (pts @ a.T - cos_alpha).max(axis=3).min(axis=2)  # (p, 36) worst point of each seam
+    depth = _max_last(pts @ a.T - cos_alpha).min(axis=2)  # (p, 36) worst point of each seam
     k = np.argmax(depth, axis=1)
     return rim, k, depth[np.arange(len(poles)), k] >= POLE_MARGIN
 
@@ -880,7 +889,7 @@ class _Hub:
             bump = self.cb[k] * np.cos(u[:, None] - self.ub[k])
         else:
             bump = self._bump(k[:, None], np.arange(self.m)[None, :], u[:, None])
-        return np.maximum(self.h[k], bump.max(axis=1))
+        return np.maximum(self.h[k], _max_last(bump))
 
     def cuts_at(self, k: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(n,) :meth:`cut_at` of bar k[i] at angle u[i] (the same numbers)."""
@@ -976,9 +985,11 @@ class _Hub:
             if len(at):
                 lo, hi, a, b = u[at], u[at + 1], ja[pair], jb[pair]
                 f_lo = np.sign(f[at, pair])
+                ab, n_at = np.concatenate([a, b]), len(at)
                 for _ in range(60):
                     mid = 0.5 * (lo + hi)
-                    same = np.sign(self._bump(k, a, mid) - self._bump(k, b, mid)) == f_lo
+                    both = self._bump(k, ab, np.concatenate([mid, mid]))  # bumps a and b at once
+                    same = np.sign(both[:n_at] - both[n_at:]) == f_lo
                     new_lo, new_hi = np.where(same, mid, lo), np.where(same, hi, mid)
                     if np.array_equal(new_lo, lo) and np.array_equal(new_hi, hi):
                         break  # at rounding: every further step would change nothing
@@ -1022,20 +1033,27 @@ class _Hub:
     def _vertices(self) -> None:
         """One vertex per piece start, merged across bars (a triple point is found from two or three)."""
         starts = [(k, p[0]) for k in range(self.m) for p in self.pieces[k]]
-        u_of = [np.array([p[0] for p in pieces]) for pieces in self.pieces]
-        xyz = np.vstack([self.point(k, u, self.envelope(k, u)) for k, u in enumerate(u_of)])  # in starts' order
+        k = np.array([k for k, _ in starts])
+        u = np.array([u for _, u in starts])
+        w = self.envelopes(k, u)
+        xyz = self.c + w[:, None] * self.a[k] + self.r[k][:, None] * (np.cos(u)[:, None] * self.seam[k]
+                                                                     + np.sin(u)[:, None] * self.y[k])
         tol = 1e-6 * max(1.0, float(self.r.max()))
         close = ((xyz[:, None, :] - xyz[None, :, :]) ** 2).sum(axis=2) <= tol * tol  # a few dozen points
-        lab = np.full(len(xyz), -1)
-        for i in range(len(xyz)):  # groups of close points, numbered by their first point
-            if lab[i] >= 0:
-                continue
-            group = close[i]
-            while not np.array_equal(grown := close[group].any(axis=0), group):
-                group = grown
-            lab[group] = lab.max() + 1
-        vid = [self.hb.vertex(xyz[np.nonzero(lab == g)[0][0]]) for g in range(lab.max() + 1)]
-        self._at = {s: vid[lab[i]] for i, s in enumerate(starts)}
+        # Groups of close points (chains of them), each known by its first point, numbered in that order.
+        root = list(range(len(xyz)))
+
+        def first(i: int) -> int:
+            while root[i] != i:
+                i = root[i]
+            return i
+
+        for i, j in zip(*np.nonzero(np.triu(close, 1))):
+            a, b = first(int(i)), first(int(j))
+            root[max(a, b)] = min(a, b)
+        root = [first(i) for i in range(len(xyz))]
+        vid = {r: self.hb.vertex(xyz[r]) for r in sorted(set(root))}
+        self._at = {s: vid[root[i]] for i, s in enumerate(starts)}
 
     def vertex_at(self, k: int, u: float) -> int:
         """The vertex of bar ``k``'s piece starting at angle ``u``: found within 1e-9 rad, since a seam
