@@ -457,7 +457,7 @@ def _touch(boxes: np.ndarray, box: np.ndarray) -> np.ndarray:
 
 
 def split_groups(local_faces: Sequence[TopoDS_Shape], tool_boxes: Sequence[np.ndarray], p0: np.ndarray,
-                 n: np.ndarray, half: float) -> list[tuple[list[int], list[int]]]:
+                 n: np.ndarray, half: float, boxes: np.ndarray | None = None) -> list[tuple[list[int], list[int]]]:
     """The local faces and the holders in groups that a general fuse can split each on its own:
     ``[(face indices, holder indices), ...]``, ordered by their first face.
 
@@ -465,7 +465,8 @@ def split_groups(local_faces: Sequence[TopoDS_Shape], tool_boxes: Sequence[np.nd
     goes with it; two faces go together when the edge they share may be split (its box reaches
     into the gap slab or a holder's), so that both split it at the same vertices; holders whose
     boxes touch go together. Then no tool of one group reaches a face of another, and every cap
-    (a region of a split plane inside the lattice) is bounded by one group's faces."""
+    (a region of a split plane inside the lattice) is bounded by one group's faces. ``boxes``: the
+    local faces' boxes ((m, 6) mm, :func:`face_boxes`), if made already."""
     m, h = len(local_faces), len(tool_boxes)
     parent = list(range(m + h))
 
@@ -480,7 +481,7 @@ def split_groups(local_faces: Sequence[TopoDS_Shape], tool_boxes: Sequence[np.nd
         if a != b:
             parent[max(a, b)] = min(a, b)
 
-    lb = face_boxes(local_faces)
+    lb = face_boxes(local_faces) if boxes is None else boxes
     for k, boxes in enumerate(tool_boxes):
         for box in boxes:
             for j in np.nonzero(_touch(lb, box))[0].tolist():
@@ -947,7 +948,7 @@ def split_local(lattice: TopoDS_Shape, bars: BarSet, holders: Sequence[TopoDS_Sh
     known = None
     if face_volumes is not None and len(face_volumes) == len(faces):
         known = np.asarray(face_volumes, float)[local_idx]
-    groups = split_groups(local_faces, tool_boxes, p0, n, half)
+    groups = split_groups(local_faces, tool_boxes, p0, n, half, fb[local_idx])
     count = SPLIT_JOBS if jobs is None else jobs
     forkable = "fork" in multiprocessing.get_all_start_methods()
     plan = _jobs(groups, [len(subshapes(h, TopAbs_FACE)) for h in holders], count if forkable else 1)
