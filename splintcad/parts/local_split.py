@@ -895,7 +895,7 @@ def _run_jobs(count: int, edges: TopTools_IndexedMapOfShape,
                 k, pool = running.pop(future)
                 out = future.result()
                 done = time.perf_counter() - t
-                pool.shutdown()
+                pool.shutdown(wait=False)  # its process exits on its own (tearing down a big copy takes a while)
                 results[k] = _job_in(out, edges, vertices)
     finally:
         for _, pool in running.values():

@@ -366,13 +366,13 @@ class HolderJob:
 
     def close(self) -> None:
         """End its process: ended at once while it still works (its holders are not wanted, or the
-        build stops), else once its result is in."""
+        build stops), else told to exit once its result is in (without waiting for it to be gone)."""
         if self._pool is None:
             return
         if self._future is not None and not self._future.done():
             self._pool.terminate()
         else:
-            self._pool.shutdown(wait=True)
+            self._pool.shutdown(wait=False)
         self._pool = None
 
 
