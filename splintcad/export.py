@@ -273,8 +273,9 @@ def brep_mesh(shape, return_face_ids: bool = False, fill_tolerance_mm: float | N
     edges join a face to itself, and the nodes of a degenerate (pole) edge
     become one vertex. Nothing is merged by position, so two surfaces that
     merely touch stay separate and a closed result means the B-rep's own
-    shell is closed. Call :func:`_mesh_absolute` first. The loops run per face
-    and per edge (OCCT hands out one node at a time), not in a hot path.
+    shell is closed. Call :func:`_mesh_absolute` first. The faces' nodes and
+    triangles are read in bulk (:func:`triangulation_arrays`); the edges'
+    polygons one edge at a time (a few nodes each).
 
     A face BRepMesh left bare (a sliver, see :func:`_mesh_absolute`) is, with
     ``fill_tolerance_mm``, filled with triangles on the nodes its neighbours gave its
