@@ -1039,6 +1039,10 @@ class PartMeshJobs:
         """How many shapes are meshed."""
         return len(self._jobs)
 
+    def running(self) -> int:
+        """How many meshes are still being made in workers (0 without workers)."""
+        return sum(not f.done() for f in self._futures.values()) if self._futures is not None and self._pool else 0
+
     def completed(self) -> Iterator[tuple[str, PartMesh]]:
         """``(name, PartMesh)`` of every shape as its mesh is done (in the order they finish; with no
         workers, in the order of ``shapes``, meshed here); :meth:`result` then has them all."""

@@ -311,7 +311,9 @@ def test_part_meshes_in_workers_are_the_ones_made_here(part):
     jobs = PartMeshJobs(shapes, 0.05, workers=2)  # first: the workers mesh their own copies
     assert len(jobs) == 2
     first = next(jobs.completed())  # handed out as soon as it is done; result() then has it too
+    assert jobs.running() in (0, 1)
     there = jobs.result()
+    assert jobs.running() == 0
     assert list(there) == ["top", "bottom"] and there[first[0]] is first[1]
     for name, shape in shapes.items():
         here = part_mesh(shape, 0.05)

@@ -111,7 +111,7 @@ def _analyse(state, jobs) -> dict:
         made = {}
         for name, mesh in jobs.completed():  # a part meshed first is oriented while the others are meshed
             made[name] = part_trimesh(mesh)
-            if len(made) < len(jobs):
+            if jobs.running():
                 orientations[name] = orient(made[name], downs.get(name), bed)
         splint.adopt_meshes(jobs)
         meshes = {part.label: made[part.label] if part.label in made else part_trimesh(splint.mesh(part.label))
