@@ -330,9 +330,10 @@ def test_the_local_split_in_two_jobs_is_the_one_fuse(tube_splint, monkeypatch):
     """The local faces fused in two groups of jobs, each in a forked process, give the parts one fuse
     gives (their edges put back in place of the jobs' copies: closed, valid, the same volumes); the
     same bytes whether the jobs run side by side or one after the other."""
-    from splintcad.brep.occ import from_binary, to_binary
+    from splintcad.brep.occ import compound, from_binary, to_binary
     from splintcad.brep.workers import WORKERS_ENV
     from splintcad.parts.local_split import split_local
+    from splintcad.parts.split import FaceBoxes, face_separation
 
     _, solid, s = tube_splint
     shapes = [to_binary(x) for x in [solid.part.wrapped] + [h.part.wrapped for h in s.holders]
@@ -354,6 +355,13 @@ def test_the_local_split_in_two_jobs_is_the_one_fuse(tube_splint, monkeypatch):
         assert volume_and_centre(b, VOLUME_REL_ERROR)[0] == pytest.approx(two.volumes[name], rel=1e-5)
     assert two.unsplit_volume_mm3 == pytest.approx(one.unsplit_volume_mm3, rel=1e-9)
     assert two.gap_volume_mm3 == pytest.approx(one.gap_volume_mm3, rel=1e-9)
+    # The jobs' distances from the plane and boxes are those of the parts' faces made by the fuse.
+    for r in (one, two):
+        for name, sign in (("top", 1), ("bottom", -1)):
+            near = FaceBoxes(compound(r.near_faces[name]))
+            assert r.apart[name] == face_separation(near.faces, s.plane, sign)
+            assert sign * r.apart[name] >= 0.5 * s.params.split_gap_mm - 1e-6
+            assert np.allclose(r.near_boxes[name], near.boxes, atol=1e-6)
     monkeypatch.setenv(WORKERS_ENV, "1")
     again = fused(2)
     assert [to_binary(again.top), to_binary(again.bottom)] == [to_binary(two.top), to_binary(two.bottom)]
