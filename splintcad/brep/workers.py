@@ -140,18 +140,19 @@ class PendingMesh:
             try:
                 self._value = mesh_union_volume() if self._future is None else self._future.result()
             finally:
-                self.close()
+                self.close(wait=False)  # its process exits on its own (tearing down a forked copy takes a while)
         return self._value
 
-    def close(self) -> None:
-        """End the pool: at once while the mesh union still runs, else once its result is in."""
+    def close(self, wait: bool = True) -> None:
+        """End the pool: at once while the mesh union still runs, else once its result is in (its
+        process gone on return, unless not ``wait``)."""
         pool, self._pool = self._pool, None
         if pool is None:
             return
         if self._future is not None and not self._future.done() and isinstance(pool, WorkerPool):
             pool.terminate()
         else:
-            pool.shutdown()
+            pool.shutdown(wait=wait)
 
 
 _TO_CHECK: dict[int, tuple] = {}
@@ -257,5 +258,5 @@ def check_valid(shape: TopoDS_Shape, workers: int = 1) -> bool:
         return ok
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.shutdown(wait=False)  # every result is in (or an exception ends the workers: WorkerPool)
         _TO_CHECK.pop(token, None)
