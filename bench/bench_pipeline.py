@@ -2,8 +2,8 @@
 
     .venv/bin/python bench/bench_pipeline.py [--runs 3] [--stages draft|all] [--only example|wrist]
 
-Prints the median of ``--runs`` runs per stage (s), of the process's CPU time per stage
-(s, this process and its B-rep workers: comparable when the machine is shared), the
+Prints the median of ``--runs`` runs per stage (s), of the CPU time per stage
+(s, this process and all its worker processes: comparable when the machine is shared), the
 splint stage's own steps, and the lattice measures.
 """
 
@@ -23,12 +23,29 @@ from splintcad.pipeline import DRAFT_STAGES, EXAMPLE, STAGES, BuildState, run_st
 WRIST = Path(__file__).resolve().parents[2] / "shared" / "data" / "wrist_scan.obj"
 
 
+def _live_children_cpu() -> float:
+    """CPU seconds of this process's children not yet reaped (Linux ``/proc``; 0 elsewhere).
+
+    A finished pool may be left to exit on its own, so its workers are reaped during a later
+    stage: counted here while they live, their CPU stays with the stage that used it.
+    """
+    me, tick, total = os.getpid(), os.sysconf("SC_CLK_TCK"), 0.0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue  # gone meanwhile
+        if int(fields[1]) == me:  # ppid; then utime and stime (fields 14 and 15 of stat)
+            total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
 def _cpu_timed(run, name: str, into: dict):
-    """The stage ``run``, recording the CPU seconds it took (this process and reaped workers) in ``into``."""
+    """The stage ``run``, recording the CPU seconds it took (this process and its workers) in ``into``."""
     def timed(state):
         def now() -> float:
             child = resource.getrusage(resource.RUSAGE_CHILDREN)
-            return time.process_time() + child.ru_utime + child.ru_stime
+            return time.process_time() + child.ru_utime + child.ru_stime + _live_children_cpu()
         start = now()
         try:
             return run(state)
