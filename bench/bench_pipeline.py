@@ -4,7 +4,8 @@
 
 Prints the median of ``--runs`` runs per stage (s), of the CPU time per stage
 (s, this process and all its worker processes: comparable when the machine is shared), the
-splint stage's own steps, and the lattice measures.
+splint stage's own steps, and the lattice measures; and the time of a fixed reference workload
+(:mod:`reference`) before and after the runs, which shows how fast the machine was meanwhile.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import resource
 import statistics
 import time
 from pathlib import Path
+
+from reference import reference_seconds
 
 from splintcad.lattice.measure import measure
 from splintcad.params import DesignParams
@@ -63,6 +66,7 @@ def main() -> None:
     stages = DRAFT_STAGES if args.stages == "draft" else STAGES
     sources = ([EXAMPLE] if args.only != "wrist" else []) + \
               ([str(WRIST)] if WRIST.is_file() and args.only != "example" else [])
+    print(f"reference workload before the runs: {reference_seconds():.3f} s")
     for source in sources:
         times: dict[str, list[float]] = {}
         cpu: dict[str, list[float]] = {}
@@ -90,6 +94,7 @@ def main() -> None:
             print("  splint steps (wall): " + ", ".join(f"{k} {statistics.median(v):.2f} s" for k, v in steps.items()))
         print(f"  draft:   {measure(state.draft).summary()}")
         print(f"  lattice: {measure(state.lattice).summary()}")
+    print(f"\nreference workload after the runs: {reference_seconds():.3f} s")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """B-rep builder: validity, one solid, volume against the mesh union, clean-up."""
 
+import os
 from dataclasses import astuple
 from pathlib import Path
 
@@ -418,3 +419,18 @@ def test_the_mesh_union_computed_by_a_worker_is_the_one_computed_here(small):
     here = mesh_union_volume()
     assert PendingMesh(worker_pool(bars, 2)).result() == here == PendingMesh(None).result()
     assert res.mesh_volume_mm3 == here[0]
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs sched_setaffinity (Linux)")
+def test_one_core_keeps_the_process_to_one_core_and_gives_the_others_back():
+    """The mesh union runs on one core (so manifold3d's thread pool takes one thread), and the
+    process gets all its cores back afterwards, also when the block raises."""
+    from splintcad.brep.workers import one_core
+
+    cores = os.sched_getaffinity(0)
+    with one_core():
+        inside = os.sched_getaffinity(0)
+    assert len(inside) == 1 and inside <= cores
+    with pytest.raises(RuntimeError), one_core():
+        raise RuntimeError("boom")
+    assert os.sched_getaffinity(0) == cores

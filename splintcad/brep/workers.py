@@ -8,10 +8,13 @@ inherit the imports (spawn would re-import OCP per worker, about 1-2 s).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 
 import numpy as np
 from OCP.BRepCheck import BRepCheck_Analyzer, BRepCheck_NoError, BRepCheck_Shell, BRepCheck_Solid
@@ -118,9 +121,33 @@ def fork_pool(workers: int, initializer=worker_init, initargs: tuple = ()) -> Wo
 
 
 def mesh_union_volume() -> tuple[float, int]:
-    """(volume mm^3, connected components) of the mesh union of all the worker's bars."""
-    mesh = mesh_union_manifold(current_bars(), segments=CHECK_SEGMENTS)
-    return mesh.volume(), len(mesh.decompose())
+    """(volume mm^3, connected components) of the mesh union of all the worker's bars.
+
+    Run on one core: manifold3d's thread pool (TBB) takes as many threads as the process may
+    use cores, and beside the other workers its threads only wait for each other (the union
+    took about a fifth more CPU time so and was no sooner done)."""
+    with one_core():
+        mesh = mesh_union_manifold(current_bars(), segments=CHECK_SEGMENTS)
+        return mesh.volume(), len(mesh.decompose())
+
+
+@contextlib.contextmanager
+def one_core():
+    """This process kept to the core it runs on for the ``with`` block (Linux; elsewhere a no-op),
+    so a thread pool started inside sizes itself to one thread."""
+    if not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    cores = os.sched_getaffinity(0)
+    try:
+        here = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[36])  # field 39: the core
+    except (OSError, IndexError, ValueError):
+        here = min(cores)
+    os.sched_setaffinity(0, {here if here in cores else min(cores)})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, cores)
 
 
 class PendingMesh:
