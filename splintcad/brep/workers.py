@@ -123,9 +123,9 @@ def fork_pool(workers: int, initializer=worker_init, initargs: tuple = ()) -> Wo
 def mesh_union_volume() -> tuple[float, int]:
     """(volume mm^3, connected components) of the mesh union of all the worker's bars.
 
-    Run on one core: manifold3d's thread pool (TBB) takes as many threads as the process may
-    use cores, and beside the other workers its threads only wait for each other (the union
-    took about a fifth more CPU time so and was no sooner done)."""
+    Run on one core: manifold3d's thread pool (TBB) takes a thread per core the process may use,
+    but it runs beside the other workers, which keep both cores busy; there its second thread only
+    adds CPU time (waiting and sharing work), not speed."""
     with one_core():
         mesh = mesh_union_manifold(current_bars(), segments=CHECK_SEGMENTS)
         return mesh.volume(), len(mesh.decompose())
@@ -134,7 +134,8 @@ def mesh_union_volume() -> tuple[float, int]:
 @contextlib.contextmanager
 def one_core():
     """This process kept to the core it runs on for the ``with`` block (Linux; elsewhere a no-op),
-    so a thread pool started inside sizes itself to one thread."""
+    so a thread pool started inside sizes itself to one thread (one started before keeps its
+    threads, on that core)."""
     if not hasattr(os, "sched_setaffinity"):
         yield
         return
@@ -143,7 +144,11 @@ def one_core():
         here = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[36])  # field 39: the core
     except (OSError, IndexError, ValueError):
         here = min(cores)
-    os.sched_setaffinity(0, {here if here in cores else min(cores)})
+    try:
+        os.sched_setaffinity(0, {here if here in cores else min(cores)})
+    except OSError:  # not allowed here (a container's CPU set changed meanwhile): run as it is
+        yield
+        return
     try:
         yield
     finally:
