@@ -1,9 +1,10 @@
 """A fixed reference workload, timed beside a benchmark to show how fast the machine is right now.
 
-This VM's speed drifts by up to half within an hour (the same build's CPU
-seconds too), so a figure alone cannot tell a faster change from a faster
-hour. The benchmarks print this workload's time before and after their runs:
-two figures measured with about the same reference time are comparable.
+This VM's speed drifts within the hour (the same build needs more CPU seconds
+too), so a figure alone cannot tell a faster change from a faster hour. The
+benchmarks print this workload's time before and after their runs, a rough
+guide to the machine's pace meanwhile; to compare two versions, run them
+alternately in the same hour.
 
 The work is single-threaded and of the pipeline's kinds: an OCCT boolean of
 bars and a sphere with its tessellation, numpy sorting and a KD-tree query,
