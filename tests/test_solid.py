@@ -428,6 +428,12 @@ def test_one_core_keeps_the_process_to_one_core_and_gives_the_others_back():
     from splintcad.brep.workers import one_core
 
     cores = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {min(cores)})
+    except OSError:
+        pytest.skip("this process may not be pinned here (one_core then runs the block as it is)")
+    finally:
+        os.sched_setaffinity(0, cores)
     with one_core():
         inside = os.sched_getaffinity(0)
     assert len(inside) == 1 and inside <= cores
