@@ -136,23 +136,23 @@ def one_core():
     """This process kept to the core it runs on for the ``with`` block (Linux; elsewhere a no-op),
     so a thread pool started inside sizes itself to one thread (one started before keeps its
     threads, on that core)."""
-    if not hasattr(os, "sched_setaffinity"):
-        yield
-        return
-    cores = os.sched_getaffinity(0)
-    try:
-        here = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[36])  # field 39: the core
-    except (OSError, IndexError, ValueError):
-        here = min(cores)
-    try:
-        os.sched_setaffinity(0, {here if here in cores else min(cores)})
-    except OSError:  # not allowed here (a container's CPU set changed meanwhile): run as it is
-        yield
-        return
+    restore = None  # the cores to give back, once pinned
+    if hasattr(os, "sched_setaffinity"):
+        cores = os.sched_getaffinity(0)
+        try:
+            here = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[36])  # field 39: the core
+        except (OSError, IndexError, ValueError):
+            here = min(cores)
+        try:
+            os.sched_setaffinity(0, {here if here in cores else min(cores)})
+            restore = cores
+        except OSError:  # not allowed here (a container's CPU set changed meanwhile): run as it is
+            pass
     try:
         yield
     finally:
-        os.sched_setaffinity(0, cores)
+        if restore is not None:
+            os.sched_setaffinity(0, restore)
 
 
 class PendingMesh:
