@@ -6,6 +6,7 @@ Prints the median of ``--runs`` runs per stage (s), of the CPU time per stage
 (s, this process and all its worker processes: comparable when the machine is shared), the
 splint stage's own steps, and the lattice measures; and the time of a fixed reference workload
 (:mod:`reference`) before and after the runs, which shows how fast the machine was meanwhile.
+Each run's total is listed too: the spread of a few runs shows how far their median can be trusted.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import statistics
 import time
 from pathlib import Path
 
-from reference import reference_seconds
+from reference import pair_seconds, reference_seconds
 
 from splintcad.lattice.measure import measure
 from splintcad.params import DesignParams
@@ -57,6 +58,10 @@ def _cpu_timed(run, name: str, into: dict):
     return timed
 
 
+def _reference() -> str:
+    return f"{reference_seconds():.3f} s, {pair_seconds():.3f} s on both cores at once"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
@@ -66,13 +71,13 @@ def main() -> None:
     stages = DRAFT_STAGES if args.stages == "draft" else STAGES
     sources = ([EXAMPLE] if args.only != "wrist" else []) + \
               ([str(WRIST)] if WRIST.is_file() and args.only != "example" else [])
-    print(f"reference workload before the runs: {reference_seconds():.3f} s")
+    print(f"reference workload before the runs: {_reference()}")
     for source in sources:
         times: dict[str, list[float]] = {}
         cpu: dict[str, list[float]] = {}
         steps: dict[str, list[float]] = {}
-        loads = []
-        for _ in range(args.runs):
+        loads, lines = [], []
+        for k in range(args.runs):
             stage_cpu: dict[str, float] = {}
             timed = [(name, _cpu_timed(run, name, stage_cpu)) for name, run in stages]
             state, report = run_stages(BuildState(source, DesignParams()), timed, progress=None)
@@ -82,9 +87,13 @@ def main() -> None:
                 cpu.setdefault(name, []).append(stage_cpu.get(name, float("nan")))
             for name, t in report["stages"].get("splint", {}).get("seconds", {}).items():
                 steps.setdefault(name, []).append(t)
+            timings = report["timings_s"]
+            lines.append(f"  run {k + 1}: total {sum(timings.values()):.2f} s (cpu {sum(stage_cpu.values()):.2f} s)"
+                         + (f", splint {timings['splint']:.2f} s" if "splint" in timings else ""))
         label = "built-in example" if source == EXAMPLE else Path(source).name
         print(f"\n{label}: median of {args.runs} runs (load average {statistics.median(loads):.1f} on "
               f"{os.cpu_count()} cores)")
+        print("\n".join(lines))
         print(f"  {'stage':<10} {'wall':>7}   {'cpu':>7}")
         for name, ts in times.items():
             print(f"  {name:<10} {statistics.median(ts):7.2f} s {statistics.median(cpu[name]):7.2f} s")
@@ -94,7 +103,7 @@ def main() -> None:
             print("  splint steps (wall): " + ", ".join(f"{k} {statistics.median(v):.2f} s" for k, v in steps.items()))
         print(f"  draft:   {measure(state.draft).summary()}")
         print(f"  lattice: {measure(state.lattice).summary()}")
-    print(f"\nreference workload after the runs: {reference_seconds():.3f} s")
+    print(f"\nreference workload after the runs: {_reference()}")
 
 
 if __name__ == "__main__":

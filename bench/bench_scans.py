@@ -25,7 +25,7 @@ from pathlib import Path
 from splintcad.errors import SplintError
 from splintcad.lattice.measure import measure
 from splintcad.params import DesignParams
-from splintcad.pipeline import DRAFT_STAGES, STAGES, BuildState, run_stages
+from splintcad.pipeline import DRAFT_STAGES, STAGES, BuildState
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SCALES = {"hand_forearm_handmold.stl": 0.1}

@@ -41,7 +41,7 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 def patch(n_edges: int, spacing: float = 13.0) -> Lattice:
     """A staggered triangle grid on a half cylinder with about ``n_edges`` edges."""
-    n = max(3, int(round(np.sqrt(n_edges / 3.0))))
+    n = max(3, round(np.sqrt(n_edges / 3.0)))
     return cylinder_lattice(n + 1, n, spacing, (n + 1) * spacing / np.pi)
 
 
@@ -104,7 +104,7 @@ def main() -> None:
                 t, c = time.perf_counter(), _cpu()
                 try:
                     res[m] = build_solid(bars, method=m, workers=args.workers)
-                except Exception as exc:  # report a failed method, go on with the others
+                except Exception as exc:  # noqa: BLE001 - report a failed method, go on with the others
                     res[m] = exc
                 t_occt[m].append(time.perf_counter() - t)
                 c_occt[m].append(_cpu() - c)

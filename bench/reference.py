@@ -8,13 +8,16 @@ alternately in the same hour.
 
 The work is single-threaded and of the pipeline's kinds: an OCCT boolean of
 bars and a sphere with its tessellation, numpy sorting and a KD-tree query,
-and a pure Python loop.
+and a pure Python loop. :func:`pair_seconds` runs it on both cores at once, the
+pace the build's parallel stages see: on this VM each core is slower while the
+other works too.
 
     .venv/bin/python bench/reference.py
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import statistics
 import time
 
@@ -70,5 +73,25 @@ def reference_seconds(runs: int = 3) -> float:
     return statistics.median(times)
 
 
+def _timed_after(barrier, out) -> None:
+    _occt()  # a first run off the clock, then both start together
+    barrier.wait()
+    out.put(reference_seconds(runs=1))
+
+
+def pair_seconds() -> float:
+    """Mean wall time (s) of one run of the workload in each of two processes running at once."""
+    ctx = multiprocessing.get_context("fork")
+    barrier, out = ctx.Barrier(2), ctx.Queue()
+    workers = [ctx.Process(target=_timed_after, args=(barrier, out)) for _ in range(2)]
+    for w in workers:
+        w.start()
+    times = [out.get() for _ in workers]
+    for w in workers:
+        w.join()
+    return statistics.fmean(times)
+
+
 if __name__ == "__main__":
-    print(f"reference workload: {reference_seconds():.3f} s (median of 3)")
+    print(f"reference workload: {reference_seconds():.3f} s (median of 3), "
+          f"{pair_seconds():.3f} s on both cores at once")
