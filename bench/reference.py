@@ -74,7 +74,7 @@ def reference_seconds(runs: int = 3) -> float:
 
 
 def _timed_after(barrier, out) -> None:
-    _occt()  # a first run off the clock, then both start together
+    _occt()  # its first call sets OCCT up: off the clock; then both processes start together
     barrier.wait()
     out.put(reference_seconds(runs=1))
 
