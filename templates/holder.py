@@ -8,7 +8,7 @@ All lengths are millimetres, all angles degrees.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Iterable, Sequence
 
 import build123d as bd
@@ -221,11 +221,29 @@ class PlacedHolder:
     def name(self) -> str:
         return self.template.name
 
+    def moved(self, offset_mm: Iterable[float]) -> PlacedHolder:
+        """This holder translated by ``offset_mm`` (3,) mm: its parts, location and hole axes (the
+        frame's directions and the template stay)."""
+        offset = tuple(float(c) for c in offset_mm)
+        shift = bd.Location(offset)
+        axes = tuple((tuple(o + d for o, d in zip(origin, offset)), direction) for origin, direction in self.hole_axes)
+        return replace(self, location=shift * self.location, part=_moved(self.part, shift), hole_axes=axes,
+                       cutter=_moved(self.cutter, shift), loose_parts=tuple(_moved(p, shift) for p in self.loose_parts))
+
     def __reduce__(self):
         # Parts as BRep text (see Holder.__reduce__); the location from its origin and frame.
         origin = tuple(self.location.position)
         return (_placed_from, (self.template, origin, self.frame, _dump(self.part), self.hole_axes,
                                _dump(self.cutter), tuple(_dump(p) for p in self.loose_parts)))
+
+
+def _moved(part: bd.Part | None, shift: bd.Location) -> bd.Part | None:
+    """``part`` moved by ``shift``, its label and colour kept."""
+    if part is None:
+        return None
+    out = part.moved(shift)
+    out.label, out.color = part.label, part.color
+    return out
 
 
 def _dump(part: bd.Part | None) -> tuple[bytes, str | None] | None:

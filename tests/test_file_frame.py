@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from splintcad.export import closed_surface
 
@@ -36,3 +37,40 @@ def test_a_mesh_float32_cannot_hold_there_is_made_again(cached_build):
     # 1e7 mm from the origin float32 steps by 1 mm on every axis: the 0.05 mm facets collapse.
     assert mesh.moved([1e7, 1e7, 1e7]) is None
     assert mesh.moved([0.0, 0.0, 0.0]) is not None
+
+
+def test_moved_splint_moves_its_holders_placements_and_plane(cached_build):
+    """A build from a scan far from the origin hands out the splint moved to the file's frame: its
+    holders, placements and plane go with the parts, so they can be shown and measured together."""
+    splint = cached_build("example").splint
+    offset = np.array([2500.0, -1200.0, 800.0])
+    moved = splint.moved(offset)
+    boxes = [p.bounding_box(optimal=False) for p in moved.parts]
+    lo = np.min([tuple(b.min) for b in boxes], axis=0)
+    hi = np.max([tuple(b.max) for b in boxes], axis=0)
+    assert len(moved.holders) == len(splint.holders) > 0
+    for h, h0 in zip(moved.holders, splint.holders):
+        box = h.part.bounding_box()  # fused into the parts: inside their box
+        assert np.all(np.array(tuple(box.min)) >= lo - 1e-6) and np.all(np.array(tuple(box.max)) <= hi + 1e-6)
+        np.testing.assert_allclose(tuple(h.location.position), np.array(tuple(h0.location.position)) + offset,
+                                   atol=1e-9)
+        np.testing.assert_allclose(tuple(box.min), np.array(tuple(h0.part.bounding_box().min)) + offset, atol=1e-6)
+        assert h.part.label == h0.part.label and h.part.volume == pytest.approx(h0.part.volume, rel=1e-12)
+        assert h.frame == h0.frame and h.template is h0.template
+        for (o, d), (o0, d0) in zip(h.hole_axes, h0.hole_axes):
+            np.testing.assert_allclose(o, np.array(o0) + offset, atol=1e-9)
+            assert d == d0
+        if h0.cutter is not None:
+            np.testing.assert_allclose(tuple(h.cutter.bounding_box().min),
+                                       np.array(tuple(h0.cutter.bounding_box().min)) + offset, atol=1e-6)
+    for p, p0 in zip(moved.placements, splint.placements):
+        np.testing.assert_allclose(p.origin, p0.origin + offset, atol=1e-9)
+        assert p.name == p0.name and p.t_mm == p0.t_mm
+    np.testing.assert_allclose(moved.plane.point, splint.plane.point + offset, atol=1e-9)
+    np.testing.assert_array_equal(moved.plane.normal, splint.plane.normal)
+    # Each moved holder's hole still lies in the moved split plane, as before the move.
+    for h, h0 in zip(moved.holders, splint.holders):
+        for (o, _), (o0, _) in zip(h.hole_axes, h0.hole_axes):
+            assert moved.plane.signed_distance(np.array(o)) == pytest.approx(
+                splint.plane.signed_distance(np.array(o0)), abs=1e-6)
+    assert moved.report == splint.report

@@ -120,9 +120,10 @@ class Splint:
         raise KeyError(f"no part {name!r}; parts are {[p.label for p in self.parts]}")
 
     def moved(self, offset_mm) -> Splint:
-        """This splint with its parts translated by ``offset_mm`` (3,) mm, labels and colours kept; the
-        meshes already made move with them (:meth:`splintcad.export.PartMesh.moved`), the others are
-        made when asked for. Holders, plane and report stay where they were computed."""
+        """This splint translated by ``offset_mm`` (3,) mm: its parts (labels and colours kept), holders,
+        placements and plane. The meshes already made move with the parts
+        (:meth:`splintcad.export.PartMesh.moved`), the others are made when asked for; the report
+        keeps the positions it was computed at."""
         from build123d import Location
 
         offset = tuple(float(c) for c in offset_mm)
@@ -131,8 +132,11 @@ class Splint:
             q = p.moved(Location(offset))
             q.label = p.label
             parts.append(q)
+        shift = np.asarray(offset)
         meshes = {key: m for key, m in ((k, m.moved(offset)) for k, m in self._meshes.items()) if m is not None}
-        return replace(self, parts=tuple(parts), _meshes=meshes)
+        return replace(self, parts=tuple(parts), holders=tuple(h.moved(offset) for h in self.holders),
+                       placements=tuple(replace(pl, origin=pl.origin + shift) for pl in self.placements),
+                       plane=replace(self.plane, point=self.plane.point + shift), _meshes=meshes)
 
     def to_cadquery(self):
         """A ``cq.Assembly`` named ``splint`` with children ``top`` and ``bottom``."""
