@@ -238,12 +238,8 @@ class PlacedHolder:
 
 
 def _moved(part: bd.Part | None, shift: bd.Location) -> bd.Part | None:
-    """``part`` moved by ``shift``, its label and colour kept."""
-    if part is None:
-        return None
-    out = part.moved(shift)
-    out.label, out.color = part.label, part.color
-    return out
+    """A copy of ``part`` moved by ``shift`` (build123d's copy keeps its label and colour)."""
+    return None if part is None else part.moved(shift)
 
 
 def _dump(part: bd.Part | None) -> tuple[bytes, str | None] | None:

@@ -55,7 +55,8 @@ def test_moved_splint_moves_its_holders_placements_and_plane(cached_build):
         np.testing.assert_allclose(tuple(h.location.position), np.array(tuple(h0.location.position)) + offset,
                                    atol=1e-9)
         np.testing.assert_allclose(tuple(box.min), np.array(tuple(h0.part.bounding_box().min)) + offset, atol=1e-6)
-        assert h.part.label == h0.part.label and h.part.volume == pytest.approx(h0.part.volume, rel=1e-12)
+        assert h.part.label == h0.part.label and str(h.part.color) == str(h0.part.color)
+        assert h.part.volume == pytest.approx(h0.part.volume, rel=1e-12)
         assert h.frame == h0.frame and h.template is h0.template
         for (o, d), (o0, d0) in zip(h.hole_axes, h0.hole_axes):
             np.testing.assert_allclose(o, np.array(o0) + offset, atol=1e-9)
