@@ -86,7 +86,7 @@ def pair_seconds() -> float:
     workers = [ctx.Process(target=_timed_after, args=(barrier, out)) for _ in range(2)]
     for w in workers:
         w.start()
-    times = [out.get() for _ in workers]
+    times = [out.get(timeout=120) for _ in workers]  # a worker that died raises queue.Empty, not a hang
     for w in workers:
         w.join()
     return statistics.fmean(times)
