@@ -127,14 +127,10 @@ class Splint:
         from build123d import Location
 
         offset = tuple(float(c) for c in offset_mm)
-        parts = []
-        for p in self.parts:
-            q = p.moved(Location(offset))
-            q.label = p.label
-            parts.append(q)
+        parts = tuple(p.moved(Location(offset)) for p in self.parts)  # build123d's copy keeps label and colour
         shift = np.asarray(offset)
         meshes = {key: m for key, m in ((k, m.moved(offset)) for k, m in self._meshes.items()) if m is not None}
-        return replace(self, parts=tuple(parts), holders=tuple(h.moved(offset) for h in self.holders),
+        return replace(self, parts=parts, holders=tuple(h.moved(offset) for h in self.holders),
                        placements=tuple(replace(pl, origin=pl.origin + shift) for pl in self.placements),
                        plane=replace(self.plane, point=self.plane.point + shift), _meshes=meshes)
 
